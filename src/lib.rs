@@ -1,0 +1,30 @@
+//! bsg-hil: a hardware-in-the-loop bench for a P0 mild-hybrid belt starter generator (BSG).
+//!
+//! The library holds everything that does not touch a bus or a clock:
+//! - [`plant`]: the simulated 48 V inverter, the belt, the BSG friction and the engine, each a pure
+//!   `step(inputs, dt)` model with time passed in;
+//! - [`ecu`]: the controller under test: speed-controller tunings computed from the plant
+//!   parameters, the I-P speed controller and the engine-start sequence;
+//! - [`sim`]: the offline simulator that runs plant and ECU faster than real time and reduces a
+//!   run to the figures the reference paper reports;
+//! - [`config`]: the scenario file (TOML), its includes, `--set` overrides and validation.
+//!
+//! The binary `bsg-hil` (src/main.rs) is the only place that does I/O for a user.
+
+pub mod config;
+pub mod ecu;
+pub mod plant;
+pub mod sim;
+
+/// Revolutions per minute to radians per second.
+pub const RPM_TO_RAD_S: f64 = std::f64::consts::PI / 30.0;
+
+/// Radians per second to revolutions per minute.
+pub fn rad_s_to_rpm(omega_rad_s: f64) -> f64 {
+    omega_rad_s / RPM_TO_RAD_S
+}
+
+/// Revolutions per minute to radians per second.
+pub fn rpm_to_rad_s(speed_rpm: f64) -> f64 {
+    speed_rpm * RPM_TO_RAD_S
+}

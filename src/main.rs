@@ -1,0 +1,210 @@
+//! `bsg-hil`: the command-line edge of the bench. Everything here is I/O and argument handling;
+//! the models live in the library. Exit codes: 0 success, 1 run-time failure, 2 bad input
+//! (configuration, arguments).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use bsg_hil::config::{ConfigError, Scenario, TuningKind};
+use bsg_hil::sim;
+
+#[derive(Parser)]
+#[command(
+    name = "bsg-hil",
+    version,
+    about = "Hardware-in-the-loop bench for a P0 mild-hybrid belt starter generator"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TuningArg {
+    Stiff,
+    ActiveDamping,
+    /// Run both and write a comparison.
+    Both,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a scenario offline, faster than real time, and write trace.csv, summary.json and plots.
+    Sim {
+        /// Scenario file (TOML), e.g. config/engine-start.toml.
+        scenario: PathBuf,
+        /// Tuning to run; default: the scenario's `ecu.tuning`. `both` writes DIR/stiff,
+        /// DIR/active-damping, comparison.json and comparison.svg.
+        #[arg(long, value_enum)]
+        tuning: Option<TuningArg>,
+        /// Override a config key by its dotted name, e.g. --set ecu.cycle_s=0.002 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Output directory.
+        #[arg(long, default_value = "target/sim")]
+        out: PathBuf,
+        /// Benchmark instead: run the scenario N times without writing files and print the
+        /// real-time factor (simulated s per wall s).
+        #[arg(long, value_name = "N")]
+        bench: Option<u32>,
+    },
+    /// Print the tunings computed for a scenario and their discrete-time stability, as JSON.
+    Tuning {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Override a config key (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("bsg-hil: error: {e:#}");
+            if e.chain().any(|c| c.downcast_ref::<ConfigError>().is_some()) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Sim {
+            scenario,
+            tuning,
+            set,
+            out,
+            bench,
+        } => {
+            let s = Scenario::load(&scenario, &set)?;
+            let kinds = match tuning {
+                None => vec![s.ecu.tuning],
+                Some(TuningArg::Stiff) => vec![TuningKind::Stiff],
+                Some(TuningArg::ActiveDamping) => vec![TuningKind::ActiveDamping],
+                Some(TuningArg::Both) => vec![TuningKind::Stiff, TuningKind::ActiveDamping],
+            };
+            if let Some(n) = bench {
+                return run_bench(&s, &kinds, n.max(1));
+            }
+            run_sim(&s, &kinds, &out)
+        }
+        Cmd::Tuning { scenario, set } => {
+            let s = Scenario::load(&scenario, &set)?;
+            let mut v = Vec::new();
+            for k in [TuningKind::Stiff, TuningKind::ActiveDamping] {
+                v.push(bsg_hil::ecu::tuning::compute(&s, k)?);
+            }
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            Ok(())
+        }
+    }
+}
+
+fn run_sim(s: &Scenario, kinds: &[TuningKind], out: &Path) -> anyhow::Result<()> {
+    let ratio = s.ratio();
+    let mut runs = Vec::new();
+    for &k in kinds {
+        let r = sim::run(s, k)?;
+        let dir = if kinds.len() > 1 {
+            out.join(k.as_str())
+        } else {
+            out.to_path_buf()
+        };
+        sim::output::write_run(&dir, &r, ratio)
+            .with_context(|| format!("writing results to {}", dir.display()))?;
+        print_summary(&r.summary, &dir);
+        runs.push(r);
+    }
+    if let [stiff, ad] = runs.as_slice() {
+        let ratio_of = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) if b > 0.0 => Some(a / b),
+            _ => None,
+        };
+        let cmp = serde_json::json!({
+            "scenario": s.scenario.name,
+            "start_vibration_ratio_stiff_over_ad": ratio_of(stiff.summary.start_vibration_nm, ad.summary.start_vibration_nm),
+            "residual_vibration_ratio_stiff_over_ad": ratio_of(stiff.summary.residual_vibration_nm, ad.summary.residual_vibration_nm),
+            "stiff": { "start_vibration_nm": stiff.summary.start_vibration_nm, "residual_vibration_nm": stiff.summary.residual_vibration_nm, "t_750rpm_s": stiff.summary.t_750rpm_s, "discrete_stable": stiff.summary.tuning.discrete_stable, "discrete_max_root": stiff.summary.tuning.discrete_max_root },
+            "active_damping": { "start_vibration_nm": ad.summary.start_vibration_nm, "residual_vibration_nm": ad.summary.residual_vibration_nm, "t_750rpm_s": ad.summary.t_750rpm_s, "discrete_stable": ad.summary.tuning.discrete_stable, "discrete_max_root": ad.summary.tuning.discrete_max_root },
+        });
+        sim::output::write_json(&out.join("comparison.json"), &cmp)?;
+        sim::plot::fig8(
+            &out.join("comparison.svg"),
+            &[
+                ("stiff (symmetrical optimum)", stiff),
+                ("active damping (damping optimum)", ad),
+            ],
+            ratio,
+        )
+        .map_err(anyhow::Error::msg)?;
+        println!(
+            "stiff / active damping: start vibration ratio {}, residual ratio {}",
+            fmt_opt(cmp["start_vibration_ratio_stiff_over_ad"].as_f64()),
+            fmt_opt(cmp["residual_vibration_ratio_stiff_over_ad"].as_f64())
+        );
+        println!("comparison: {}", out.join("comparison.json").display());
+        println!("plot:       {}", out.join("comparison.svg").display());
+    }
+    Ok(())
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map_or("n/a".into(), |v| format!("{v:.2}"))
+}
+
+fn print_summary(s: &sim::Summary, dir: &Path) {
+    println!(
+        "{} [{}]: Kc {:.3} N m s/rad, Tc {:.2} ms, T_sigma {:.3} ms, stable at cycle: {} (|z|max {:.3}); t_750rpm {} s; start vibration {} N m; residual {} N m; idle held: {}; real-time factor {:.0}x",
+        s.scenario,
+        s.tuning.kind.as_str(),
+        s.tuning.kc_nms_rad,
+        s.tuning.tc_s * 1e3,
+        s.tuning.t_sigma_s * 1e3,
+        s.tuning.discrete_stable,
+        s.tuning.discrete_max_root,
+        s.t_750rpm_s.map_or("never".into(), |t| format!("{t:.3}")),
+        fmt_opt(s.start_vibration_nm),
+        fmt_opt(s.residual_vibration_nm),
+        s.idle_held,
+        s.realtime_factor
+    );
+    for w in &s.warnings {
+        println!("  warning: {w}");
+    }
+    println!(
+        "  wrote {}/{{trace.csv,summary.json,plot.svg}}",
+        dir.display()
+    );
+}
+
+fn run_bench(s: &Scenario, kinds: &[TuningKind], n: u32) -> anyhow::Result<()> {
+    for &k in kinds {
+        let mut factors = Vec::new();
+        for _ in 0..n {
+            factors.push(sim::run(s, k)?.summary.realtime_factor);
+        }
+        factors.sort_by(f64::total_cmp);
+        let median = factors[factors.len() / 2];
+        println!(
+            "bench {} [{}]: {} runs of {} s simulated, real-time factor median {:.0}x, min {:.0}x, max {:.0}x (single thread, substep {} Hz)",
+            s.scenario.name,
+            k.as_str(),
+            n,
+            s.scenario.duration_s,
+            median,
+            factors[0],
+            factors[factors.len() - 1],
+            s.sim.substep_hz
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,187 @@
+//! The 48 V inverter as the speed controller sees it: a torque loop, its limits, and the speed
+//! it reports.
+//!
+//! - Torque: unit-gain first-order lag T_m (paper eq. 1), discretised exactly over each step:
+//!   `m(t+h) = m* + (m(t) − m*) e^{−h/T_m}`; the mechanical integrator gets the exact mean
+//!   torque over the step.
+//! - Limits on the request: |m*| ≤ M_max and |m* ω| ≤ P_max (a 48 V machine is power-limited
+//!   well below its torque limit above a few hundred rpm).
+//! - Speed report: sampled and held at the reporting period and quantised to the resolution of
+//!   the reported signal, as a real inverter's status frame would carry it.
+
+use crate::config::InverterConfig;
+
+/// Inverter state and parameters.
+#[derive(Debug, Clone)]
+pub struct Inverter {
+    t_m_s: f64,
+    max_torque_nm: f64,
+    max_power_w: f64,
+    speed_resolution_rad_s: f64,
+    report_period_s: f64,
+    torque_nm: f64,
+    reported_speed_rad_s: f64,
+    until_report_s: f64,
+    /// (step, e^{−step/T_m}) of the last step: the step is nearly always the same.
+    lag_cache: (f64, f64),
+}
+
+impl Inverter {
+    /// From the `[inverter]` table.
+    pub fn from_config(c: &InverterConfig) -> Self {
+        Inverter {
+            t_m_s: c.torque_time_constant_s,
+            max_torque_nm: c.max_torque_nm,
+            max_power_w: c.max_power_w,
+            speed_resolution_rad_s: crate::rpm_to_rad_s(c.speed_resolution_rpm),
+            report_period_s: c.speed_report_period_s,
+            torque_nm: 0.0,
+            // The plant starts at rest, so the report at t = 0 is 0; the first sample is due
+            // one period later (samples at P, 2P, ...).
+            reported_speed_rad_s: 0.0,
+            until_report_s: c.speed_report_period_s,
+            lag_cache: (0.0, 1.0),
+        }
+    }
+
+    /// Largest torque magnitude available at speed ω: min(M_max, P_max/|ω|).
+    pub fn torque_limit_nm(&self, omega_rad_s: f64) -> f64 {
+        torque_limit_nm(self.max_torque_nm, self.max_power_w, omega_rad_s)
+    }
+
+    /// Advances the torque loop by `dt_s` towards `request_nm` (limited at speed ω) and returns
+    /// the mean torque over the step.
+    pub fn step_torque(&mut self, request_nm: f64, omega_rad_s: f64, dt_s: f64) -> f64 {
+        let lim = self.torque_limit_nm(omega_rad_s);
+        let target = if request_nm.is_finite() {
+            request_nm.clamp(-lim, lim)
+        } else {
+            0.0
+        };
+        if self.lag_cache.0 != dt_s {
+            self.lag_cache = (dt_s, (-dt_s / self.t_m_s).exp());
+        }
+        let a = self.lag_cache.1;
+        let m0 = self.torque_nm;
+        self.torque_nm = target + (m0 - target) * a;
+        // Mean of the exponential over the step.
+        target + (m0 - target) * (1.0 - a) * self.t_m_s / dt_s
+    }
+
+    /// Torque now, after the last step.
+    pub fn torque_nm(&self) -> f64 {
+        self.torque_nm
+    }
+
+    /// Advances the speed sampler by `dt_s`; samples `omega_rad_s` when a report falls due.
+    pub fn step_speed_report(&mut self, omega_rad_s: f64, dt_s: f64) {
+        self.until_report_s -= dt_s;
+        if self.until_report_s <= 1e-12 {
+            let q = self.speed_resolution_rad_s;
+            self.reported_speed_rad_s = (omega_rad_s / q).round() * q;
+            self.until_report_s += self.report_period_s;
+            if self.until_report_s <= 0.0 {
+                self.until_report_s = self.report_period_s;
+            }
+        }
+    }
+
+    /// The last reported (sampled, quantised) BSG speed.
+    pub fn reported_speed_rad_s(&self) -> f64 {
+        self.reported_speed_rad_s
+    }
+
+    /// Torque limit M_max.
+    pub fn max_torque_nm(&self) -> f64 {
+        self.max_torque_nm
+    }
+
+    /// Power limit P_max.
+    pub fn max_power_w(&self) -> f64 {
+        self.max_power_w
+    }
+}
+
+/// min(M_max, P_max/|ω|), shared by the inverter and the ECU's anti-windup.
+pub fn torque_limit_nm(max_torque_nm: f64, max_power_w: f64, omega_rad_s: f64) -> f64 {
+    let w = omega_rad_s.abs();
+    if w * max_torque_nm <= max_power_w {
+        max_torque_nm
+    } else {
+        max_power_w / w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn inv() -> Inverter {
+        Inverter::from_config(&InverterConfig {
+            torque_time_constant_s: 0.16e-3,
+            max_torque_nm: 75.0,
+            max_power_w: 10_000.0,
+            speed_resolution_rpm: 0.5,
+            speed_report_period_s: 1e-3,
+        })
+    }
+
+    #[test]
+    fn lag_is_exact_first_order() {
+        // Whatever the step size, the torque after T_m is 1 − 1/e of a 10 N m step.
+        for n in [1usize, 3, 16, 160] {
+            let mut i = inv();
+            let h = 0.16e-3 / n as f64;
+            for _ in 0..n {
+                i.step_torque(10.0, 0.0, h);
+            }
+            let expect = 10.0 * (1.0 - (-1.0_f64).exp());
+            assert!((i.torque_nm() - expect).abs() < 1e-12, "n={n}");
+        }
+        // The mean over one step from zero: 10 (1 − T_m/h (1 − e^{−h/T_m})).
+        let mut i = inv();
+        let h = 1e-4;
+        let mean = i.step_torque(10.0, 0.0, h);
+        let expect = 10.0 * (1.0 - 0.16e-3 / h * (1.0 - (-h / 0.16e-3_f64).exp()));
+        assert!((mean - expect).abs() < 1e-12);
+    }
+
+    #[test]
+    fn limits_torque_and_power() {
+        let i = inv();
+        assert_eq!(i.torque_limit_nm(0.0), 75.0);
+        assert_eq!(i.torque_limit_nm(100.0), 75.0);
+        assert!((i.torque_limit_nm(-200.0) - 50.0).abs() < 1e-12);
+        let mut i = inv();
+        for _ in 0..1000 {
+            i.step_torque(500.0, 200.0, 1e-4);
+        }
+        assert!((i.torque_nm() - 50.0).abs() < 1e-9);
+        // Garbage requests are treated as zero, never applied.
+        let mut i = inv();
+        i.step_torque(f64::NAN, 0.0, 1e-3);
+        assert_eq!(i.torque_nm(), 0.0);
+    }
+
+    #[test]
+    fn speed_report_holds_and_quantises() {
+        let mut i = inv();
+        let q = crate::rpm_to_rad_s(0.5);
+        // Nothing reported before the first period ends (the plant starts at rest).
+        for _ in 0..9 {
+            i.step_speed_report(10.0, 1e-4);
+            assert_eq!(i.reported_speed_rad_s(), 0.0);
+        }
+        i.step_speed_report(10.0, 1e-4);
+        let first = i.reported_speed_rad_s();
+        assert!((first - (10.0 / q).round() * q).abs() < 1e-12);
+        assert!(first != 10.0, "quantised to the resolution");
+        // Held for the rest of the next period.
+        for _ in 0..9 {
+            i.step_speed_report(20.0, 1e-4);
+            assert_eq!(i.reported_speed_rad_s(), first);
+        }
+        i.step_speed_report(20.0, 1e-4);
+        assert!((i.reported_speed_rad_s() - 20.0).abs() <= q / 2.0 + 1e-12);
+    }
+}

@@ -1,0 +1,236 @@
+//! The plant: what the ECU's bus partner is in reality (inverter, BSG, belt, engine), as one
+//! pure model.
+//!
+//! [`Plant::step`] advances by an I/O period `dt` in fixed RK4 substeps of at most
+//! `1/sim.substep_hz` (≥ 10 kHz), independent of the I/O rate: the same plant serves the offline
+//! simulator (one call per substep or per ECU cycle) and the real-time process (one call per bus
+//! cycle). Within a substep the inverter torque is the exact mean of its first-order lag, the
+//! engine's slow states (combustion, governor) are held, and the BSG friction mode is fixed by
+//! the stick/slip test at the start of the substep (see [`friction`]).
+
+pub mod belt;
+pub mod engine;
+pub mod friction;
+pub mod inverter;
+
+use std::f64::consts::PI;
+
+use crate::config::Scenario;
+use belt::{MechState, TwoMass};
+use engine::{Engine, EngineState};
+use friction::{FrictionMode, Stribeck};
+use inverter::Inverter;
+
+/// What the plant receives each I/O period (from the bus, in the end).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PlantInputs {
+    /// Torque request to the inverter.
+    pub torque_request_nm: f64,
+    /// Inverter enabled (otherwise its torque goes to zero through its lag).
+    pub inverter_enable: bool,
+    /// Fuel and ignition enabled.
+    pub fuel_enable: bool,
+}
+
+/// What the plant reports after a step: true physical values and what its sensors report.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PlantOutputs {
+    /// Plant time.
+    pub t_s: f64,
+    /// BSG speed (true).
+    pub omega_bsg_rad_s: f64,
+    /// Crank speed (true).
+    pub omega_ice_rad_s: f64,
+    /// BSG speed as the inverter reports it (sampled, held, quantised).
+    pub reported_bsg_speed_rad_s: f64,
+    /// Inverter torque (air-gap torque at the BSG).
+    pub bsg_torque_nm: f64,
+    /// Belt torque at the crank.
+    pub belt_torque_nm: f64,
+    /// Belt twist (crank side).
+    pub twist_rad: f64,
+    /// Crank angle in the engine cycle [0, 4π).
+    pub theta_crank_rad: f64,
+    /// Engine net torque at the crank (gas + combustion − friction).
+    pub engine_torque_nm: f64,
+    /// Mean indicated torque asked by the idle governor.
+    pub engine_indicated_nm: f64,
+    /// Engine state.
+    pub engine_state: Option<EngineState>,
+    /// BSG friction torque (opposing the rotor; while stuck, the torque that holds it).
+    pub bsg_friction_nm: f64,
+    /// BSG friction stuck (rotor at rest, holding).
+    pub bsg_stuck: bool,
+    /// Inverter torque limit at the current speed.
+    pub torque_limit_nm: f64,
+}
+
+/// The whole plant.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    mech: TwoMass,
+    friction: Stribeck,
+    inverter: Inverter,
+    engine: Engine,
+    x: MechState,
+    substep_s: f64,
+    t_s: f64,
+    last_mode: FrictionMode,
+}
+
+impl Plant {
+    /// Builds the plant at rest from a validated scenario.
+    pub fn new(s: &Scenario) -> Self {
+        let theta0 = (s.engine.initial_crank_angle_deg.to_radians()).rem_euclid(4.0 * PI);
+        Plant {
+            mech: TwoMass::from_scenario(s),
+            friction: Stribeck::from_config(&s.friction),
+            inverter: Inverter::from_config(&s.inverter),
+            engine: Engine::from_config(&s.engine),
+            x: MechState {
+                theta_crank_rad: theta0,
+                ..MechState::default()
+            },
+            substep_s: 1.0 / s.sim.substep_hz,
+            t_s: 0.0,
+            last_mode: FrictionMode::Stuck,
+        }
+    }
+
+    /// The two-mass parameters.
+    pub fn mechanics(&self) -> &TwoMass {
+        &self.mech
+    }
+
+    /// Mechanical state.
+    pub fn state(&self) -> &MechState {
+        &self.x
+    }
+
+    /// Replaces the mechanical state (tests, initial conditions).
+    pub fn set_state(&mut self, x: MechState) {
+        self.x = x;
+    }
+
+    /// Advances the plant by `dt_s` (split into equal substeps no longer than the configured
+    /// substep) with the inputs held, and returns the outputs at the end.
+    pub fn step(&mut self, inputs: &PlantInputs, dt_s: f64) -> PlantOutputs {
+        if dt_s > 0.0 && dt_s.is_finite() {
+            let n = ((dt_s / self.substep_s) - 1e-9).ceil().max(1.0) as usize;
+            let h = dt_s / n as f64;
+            for _ in 0..n {
+                self.substep(inputs, h);
+            }
+        }
+        self.outputs()
+    }
+
+    fn substep(&mut self, inputs: &PlantInputs, h: f64) {
+        self.engine
+            .step_slow(inputs.fuel_enable, self.x.omega_ice_rad_s, h);
+        let request = if inputs.inverter_enable {
+            inputs.torque_request_nm
+        } else {
+            0.0
+        };
+        let m_bsg = self
+            .inverter
+            .step_torque(request, self.x.omega_bsg_rad_s, h);
+        let applied = m_bsg - self.mech.belt_torque_nm(&self.x) / self.mech.ratio;
+        let mode = self.friction.mode(self.x.omega_bsg_rad_s, applied);
+        self.last_mode = mode;
+
+        let deriv = |x: &MechState| -> [f64; 4] {
+            let friction_nm = match mode {
+                FrictionMode::Stuck => m_bsg - self.mech.belt_torque_nm(x) / self.mech.ratio,
+                FrictionMode::Slipping(dir) => dir * self.friction.magnitude_nm(x.omega_bsg_rad_s),
+            };
+            let eng = self
+                .engine
+                .crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s);
+            let d = self.mech.derivatives(x, m_bsg, friction_nm, eng);
+            [d[0], d[1], d[2], x.omega_ice_rad_s]
+        };
+        let add = |x: &MechState, k: &[f64; 4], s: f64| MechState {
+            twist_rad: x.twist_rad + s * k[0],
+            omega_bsg_rad_s: x.omega_bsg_rad_s + s * k[1],
+            omega_ice_rad_s: x.omega_ice_rad_s + s * k[2],
+            theta_crank_rad: x.theta_crank_rad + s * k[3],
+        };
+        let x0 = self.x;
+        let k1 = deriv(&x0);
+        let k2 = deriv(&add(&x0, &k1, h / 2.0));
+        let k3 = deriv(&add(&x0, &k2, h / 2.0));
+        let k4 = deriv(&add(&x0, &k3, h));
+        let mut k = [0.0; 4];
+        for i in 0..4 {
+            k[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0;
+        }
+        let mut x = add(&x0, &k, h);
+        match mode {
+            FrictionMode::Stuck => x.omega_bsg_rad_s = 0.0,
+            // Friction cannot reverse motion: a sign change within the step is a stop.
+            FrictionMode::Slipping(dir) if x.omega_bsg_rad_s * dir < 0.0 => x.omega_bsg_rad_s = 0.0,
+            FrictionMode::Slipping(_) => {}
+        }
+        x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
+        self.x = x;
+        self.t_s += h;
+        self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
+    }
+
+    /// Outputs for the current state.
+    pub fn outputs(&self) -> PlantOutputs {
+        let x = &self.x;
+        PlantOutputs {
+            t_s: self.t_s,
+            omega_bsg_rad_s: x.omega_bsg_rad_s,
+            omega_ice_rad_s: x.omega_ice_rad_s,
+            reported_bsg_speed_rad_s: self.inverter.reported_speed_rad_s(),
+            bsg_torque_nm: self.inverter.torque_nm(),
+            belt_torque_nm: self.mech.belt_torque_nm(x),
+            twist_rad: x.twist_rad,
+            theta_crank_rad: x.theta_crank_rad,
+            engine_torque_nm: self
+                .engine
+                .crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s),
+            engine_indicated_nm: self.engine.indicated_nm(),
+            engine_state: Some(self.engine.state()),
+            bsg_friction_nm: self.friction.torque_in_mode_nm(
+                self.last_mode,
+                x.omega_bsg_rad_s,
+                self.inverter.torque_nm() - self.mech.belt_torque_nm(x) / self.mech.ratio,
+            ),
+            bsg_stuck: self.last_mode == FrictionMode::Stuck,
+            torque_limit_nm: self.inverter.torque_limit_nm(x.omega_bsg_rad_s),
+        }
+    }
+
+    /// The inverter (limits, for the ECU's own copy of them).
+    pub fn inverter(&self) -> &Inverter {
+        &self.inverter
+    }
+
+    /// The engine model.
+    pub fn engine(&self) -> &Engine {
+        &self.engine
+    }
+}
+
+/// Wraps a crank angle into one engine cycle [0, 4π); a substep moves it by far less than a
+/// cycle, so a conditional add or subtract is exact in the common case.
+fn wrap_cycle(theta_rad: f64) -> f64 {
+    let four_pi = 4.0 * PI;
+    let t = if theta_rad >= four_pi {
+        theta_rad - four_pi
+    } else if theta_rad < 0.0 {
+        theta_rad + four_pi
+    } else {
+        theta_rad
+    };
+    if (0.0..four_pi).contains(&t) {
+        t
+    } else {
+        t.rem_euclid(four_pi)
+    }
+}

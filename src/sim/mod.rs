@@ -1,0 +1,351 @@
+//! The offline simulator: plant and ECU in one thread, faster than real time.
+//!
+//! Time advances in integer ticks of the plant substep (`1/sim.substep_hz`), so scheduling is
+//! exact: the ECU samples every `ecu.cycle_s` (a whole number of substeps), its commands reach
+//! the plant `ecu.loop_delay_s` later (rounded to a substep), and the inverter reports its speed
+//! at its own period. The ECU sees only what a bus would carry: the inverter's reported BSG
+//! speed, the crank speed and the engine state.
+
+pub mod metrics;
+pub mod output;
+pub mod plot;
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::config::{Scenario, TuningKind};
+use crate::ecu::tuning::{Tuning, TuningError};
+use crate::ecu::{Ecu, EcuInputs, EcuState};
+use crate::plant::engine::EngineState;
+use crate::plant::{Plant, PlantInputs};
+
+/// A simulation that cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The tuning cannot be computed.
+    #[error(transparent)]
+    Tuning(#[from] TuningError),
+    /// Periods that do not fit the substep grid.
+    #[error("key `{key}`: {message}")]
+    Timing {
+        /// Dotted key.
+        key: &'static str,
+        /// Why.
+        message: String,
+    },
+}
+
+/// One row of trace.csv.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct TraceRow {
+    /// Time.
+    pub t_s: f64,
+    /// BSG speed.
+    pub omega_bsg_rad_s: f64,
+    /// Crank speed.
+    pub omega_ice_rad_s: f64,
+    /// BSG speed reference (0 when off).
+    pub speed_ref_rad_s: f64,
+    /// Torque request as applied at the inverter (after the loop delay).
+    pub torque_request_nm: f64,
+    /// Inverter torque.
+    pub bsg_torque_nm: f64,
+    /// Belt torque at the crank.
+    pub belt_torque_nm: f64,
+    /// Engine net torque at the crank.
+    pub engine_torque_nm: f64,
+    /// BSG friction torque.
+    pub bsg_friction_nm: f64,
+    /// Belt torque a rigid belt would carry under the same torques.
+    pub rigid_belt_torque_nm: f64,
+    /// Mean indicated torque of the governor.
+    pub engine_indicated_nm: f64,
+    /// Belt twist.
+    pub twist_rad: f64,
+    /// Crank angle in the cycle.
+    pub theta_crank_rad: f64,
+    /// Inverter torque limit at the current speed.
+    pub torque_limit_nm: f64,
+    /// ECU state code (0 standby, 1 cranking, 2 running, 3 start-failed).
+    pub ecu_state: u8,
+    /// Engine state code (0 stopped, 1 cranking, 2 running).
+    pub engine_state: u8,
+    /// BSG friction stuck.
+    pub bsg_stuck: bool,
+    /// Speed controller saturated.
+    pub saturated: bool,
+}
+
+/// The figures of one run, written as summary.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Tuning used and its checks.
+    pub tuning: Tuning,
+    /// Free belt resonance Ω0 (eq. 12).
+    pub omega0_rad_s: f64,
+    /// Resonance with the crank locked, Ω01.
+    pub omega01_rad_s: f64,
+    /// Resonance with the BSG locked, Ω02.
+    pub omega02_rad_s: f64,
+    /// First time the crank reaches 750 rpm.
+    pub t_750rpm_s: Option<f64>,
+    /// First time the engine runs (fired).
+    pub t_fire_s: Option<f64>,
+    /// Time the ECU released speed control.
+    pub release_s: Option<f64>,
+    /// Belt-torque vibration RMS while the BSG speed controller cranks: the belt torque minus
+    /// the torque a rigid belt would carry under the same torques (see [`metrics`]).
+    pub start_vibration_nm: Option<f64>,
+    /// The same after speed control is released, to the end of the run.
+    pub residual_vibration_nm: Option<f64>,
+    /// Second measure, for comparison: belt torque minus its centred moving average over one
+    /// period of Ω02, while cranking. It also counts smooth transients as vibration.
+    pub start_vibration_ma_nm: Option<f64>,
+    /// The moving-average measure after release.
+    pub residual_vibration_ma_nm: Option<f64>,
+    /// Largest |belt torque|.
+    pub peak_belt_torque_nm: f64,
+    /// Engine running at the end of the run.
+    pub engine_running_at_end: bool,
+    /// Mean crank speed over the last 0.1 s.
+    pub final_crank_speed_rpm: f64,
+    /// Engine running at the end with the mean crank speed within 10 % of idle.
+    pub idle_held: bool,
+    /// The run was stopped because a state went non-finite or beyond 10⁴ rad/s.
+    pub diverged: bool,
+    /// Simulated seconds per wall-clock second.
+    pub realtime_factor: f64,
+    /// Simulated time.
+    pub simulated_s: f64,
+    /// ECU cycle.
+    pub ecu_cycle_s: f64,
+    /// Loop delay as simulated (rounded to a substep).
+    pub loop_delay_s: f64,
+    /// Plant substep rate.
+    pub substep_hz: f64,
+    /// Things a reader must know (unstable tuning, divergence, no start).
+    pub warnings: Vec<String>,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct SimRun {
+    /// Trace rows at `sim.trace_period_s`.
+    pub trace: Vec<TraceRow>,
+    /// Summary figures.
+    pub summary: Summary,
+}
+
+fn ticks(key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
+    let n = (period_s / h).round();
+    if n < 1.0 || ((n * h - period_s).abs() > 1e-6 * period_s.max(h)) {
+        return Err(SimError::Timing {
+            key,
+            message: format!("{period_s} s is not a whole number of plant substeps ({h} s)"),
+        });
+    }
+    Ok(n as u64)
+}
+
+/// Runs a scenario with a tuning.
+pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
+    let h = 1.0 / s.sim.substep_hz;
+    let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
+    let delay_ticks = (s.ecu.loop_delay_s / h).round() as u64;
+    let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
+    let n_ticks = (s.scenario.duration_s / h).round() as u64;
+
+    let mut plant = Plant::new(s);
+    let mech = *plant.mechanics();
+    let mut ecu = Ecu::new(s, kind)?;
+    let mut pending: VecDeque<(u64, PlantInputs, f64, EcuState, bool)> =
+        VecDeque::with_capacity((delay_ticks / ecu_every + 2) as usize);
+    let mut applied = PlantInputs::default();
+    let (mut speed_ref, mut ecu_state, mut saturated) = (0.0, EcuState::Standby, false);
+    let mut trace = Vec::with_capacity((n_ticks / trace_every + 1) as usize);
+    let mut po = plant.outputs();
+    let mut diverged = false;
+    let mut t_fire = None;
+
+    let wall = Instant::now();
+    for tick in 0..n_ticks {
+        if tick % ecu_every == 0 {
+            let inp = EcuInputs {
+                bsg_speed_rad_s: po.reported_bsg_speed_rad_s,
+                crank_speed_rad_s: po.omega_ice_rad_s,
+                engine_running: po.engine_state == Some(EngineState::Running),
+            };
+            let out = ecu.step(&inp, s.ecu.cycle_s);
+            let cmd = PlantInputs {
+                torque_request_nm: out.torque_request_nm,
+                inverter_enable: out.inverter_enable,
+                fuel_enable: out.fuel_enable,
+            };
+            pending.push_back((
+                tick + delay_ticks,
+                cmd,
+                out.speed_ref_rad_s,
+                out.state,
+                out.saturated,
+            ));
+        }
+        while pending.front().is_some_and(|p| p.0 <= tick) {
+            if let Some(p) = pending.pop_front() {
+                (applied, speed_ref, ecu_state, saturated) = (p.1, p.2, p.3, p.4);
+            }
+        }
+        po = plant.step(&applied, h);
+        if t_fire.is_none() && po.engine_state == Some(EngineState::Running) {
+            t_fire = Some(po.t_s);
+        }
+        if (tick + 1) % trace_every == 0 {
+            trace.push(TraceRow {
+                t_s: po.t_s,
+                omega_bsg_rad_s: po.omega_bsg_rad_s,
+                omega_ice_rad_s: po.omega_ice_rad_s,
+                speed_ref_rad_s: speed_ref,
+                torque_request_nm: if applied.inverter_enable {
+                    applied.torque_request_nm
+                } else {
+                    0.0
+                },
+                bsg_torque_nm: po.bsg_torque_nm,
+                belt_torque_nm: po.belt_torque_nm,
+                engine_torque_nm: po.engine_torque_nm,
+                bsg_friction_nm: po.bsg_friction_nm,
+                rigid_belt_torque_nm: mech.rigid_belt_torque_nm(
+                    po.bsg_torque_nm,
+                    po.bsg_friction_nm,
+                    po.engine_torque_nm,
+                ),
+                engine_indicated_nm: po.engine_indicated_nm,
+                twist_rad: po.twist_rad,
+                theta_crank_rad: po.theta_crank_rad,
+                torque_limit_nm: po.torque_limit_nm,
+                ecu_state: ecu_state.code(),
+                engine_state: po.engine_state.map_or(0, |e| e.code()),
+                bsg_stuck: po.bsg_stuck,
+                saturated,
+            });
+        }
+        let finite = po.omega_bsg_rad_s.is_finite() && po.omega_ice_rad_s.is_finite();
+        if !finite || po.omega_bsg_rad_s.abs() > 1e4 || po.omega_ice_rad_s.abs() > 1e4 {
+            diverged = true;
+            break;
+        }
+    }
+    let wall_s = wall.elapsed().as_secs_f64();
+    let simulated_s = po.t_s;
+    let summary = summarize(
+        s,
+        ecu.tuning().clone(),
+        &trace,
+        Timing {
+            t_fire,
+            release: ecu.release_time_s(),
+            diverged,
+            simulated_s,
+            wall_s,
+            loop_delay_s: delay_ticks as f64 * h,
+            running_at_end: po.engine_state == Some(EngineState::Running),
+        },
+    );
+    Ok(SimRun { trace, summary })
+}
+
+struct Timing {
+    t_fire: Option<f64>,
+    release: Option<f64>,
+    diverged: bool,
+    simulated_s: f64,
+    wall_s: f64,
+    loop_delay_s: f64,
+    running_at_end: bool,
+}
+
+fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: Timing) -> Summary {
+    let m = crate::plant::belt::TwoMass::from_scenario(s);
+    let (o01, o02, o0) = m.resonances_rad_s();
+    let t: Vec<f64> = trace.iter().map(|r| r.t_s).collect();
+    let belt: Vec<f64> = trace.iter().map(|r| r.belt_torque_nm).collect();
+    let crank: Vec<f64> = trace.iter().map(|r| r.omega_ice_rad_s).collect();
+    let period = 2.0 * std::f64::consts::PI / o02;
+    let begin = s.ecu.start.begin_s;
+    let end_crank = r.release.unwrap_or(r.simulated_s);
+    let rigid: Vec<f64> = trace.iter().map(|r| r.rigid_belt_torque_nm).collect();
+    let start_vib = metrics::deviation_rms(&t, &belt, &rigid, begin, end_crank);
+    let residual_vib = r
+        .release
+        .and_then(|rel| metrics::deviation_rms(&t, &belt, &rigid, rel, f64::INFINITY));
+    let start_vib_ma = metrics::detrended_rms(&t, &belt, period, begin, end_crank);
+    let residual_vib_ma = r
+        .release
+        .and_then(|rel| metrics::detrended_rms(&t, &belt, period, rel, f64::INFINITY));
+    let tail: Vec<f64> = trace
+        .iter()
+        .filter(|row| row.t_s > r.simulated_s - 0.1)
+        .map(|row| row.omega_ice_rad_s)
+        .collect();
+    let final_rpm = if tail.is_empty() {
+        0.0
+    } else {
+        crate::rad_s_to_rpm(tail.iter().sum::<f64>() / tail.len() as f64)
+    };
+    let idle = s.engine.idle_speed_rpm;
+    let idle_held = r.running_at_end && (final_rpm - idle).abs() <= 0.1 * idle;
+    let t750 = metrics::first_crossing(&t, &crank, crate::rpm_to_rad_s(750.0));
+    let mut warnings = Vec::new();
+    if !tuning.discrete_stable {
+        warnings.push(format!(
+            "{} tuning is unstable at ecu.cycle_s = {} s with loop delay {} s: largest closed-loop root |z| = {:.3}",
+            tuning.kind.as_str(),
+            s.ecu.cycle_s,
+            s.ecu.loop_delay_s,
+            tuning.discrete_max_root
+        ));
+    }
+    if r.diverged {
+        warnings.push(
+            "the run diverged (a speed went non-finite or beyond 1e4 rad/s) and was stopped".into(),
+        );
+    }
+    if t750.is_none() {
+        warnings.push("the crank never reached 750 rpm".into());
+    }
+    if r.release.is_none() {
+        warnings.push("speed control was never released (the engine did not take over)".into());
+    }
+    Summary {
+        scenario: s.scenario.name.clone(),
+        tuning,
+        omega0_rad_s: o0,
+        omega01_rad_s: o01,
+        omega02_rad_s: o02,
+        t_750rpm_s: t750,
+        t_fire_s: r.t_fire,
+        release_s: r.release,
+        start_vibration_nm: start_vib,
+        residual_vibration_nm: residual_vib,
+        start_vibration_ma_nm: start_vib_ma,
+        residual_vibration_ma_nm: residual_vib_ma,
+        peak_belt_torque_nm: belt.iter().fold(0.0, |a, b| a.max(b.abs())),
+        engine_running_at_end: r.running_at_end,
+        final_crank_speed_rpm: final_rpm,
+        idle_held,
+        diverged: r.diverged,
+        realtime_factor: if r.wall_s > 0.0 {
+            r.simulated_s / r.wall_s
+        } else {
+            f64::INFINITY
+        },
+        simulated_s: r.simulated_s,
+        ecu_cycle_s: s.ecu.cycle_s,
+        loop_delay_s: r.loop_delay_s,
+        substep_hz: s.sim.substep_hz,
+        warnings,
+    }
+}

@@ -1,0 +1,60 @@
+//! Files a run leaves in its output directory: trace.csv, summary.json, plots.
+
+use std::io::Write;
+use std::path::Path;
+
+use super::{SimRun, TraceRow};
+
+/// Header of trace.csv; one column per [`TraceRow`] field, units in the names.
+pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated";
+
+/// Writes trace rows as CSV (belt ratio `ratio` for the crank-side BSG speed).
+pub fn write_trace_csv(path: &Path, rows: &[TraceRow], ratio: f64) -> std::io::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "{TRACE_HEADER}")?;
+    let rpm = crate::rad_s_to_rpm;
+    for r in rows {
+        writeln!(
+            w,
+            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{}",
+            r.t_s,
+            rpm(r.omega_bsg_rad_s),
+            rpm(r.omega_ice_rad_s),
+            rpm(r.omega_bsg_rad_s / ratio),
+            rpm(r.speed_ref_rad_s / ratio),
+            r.torque_request_nm,
+            r.bsg_torque_nm,
+            r.belt_torque_nm,
+            r.engine_torque_nm,
+            r.engine_indicated_nm,
+            r.twist_rad,
+            r.theta_crank_rad,
+            r.torque_limit_nm,
+            r.ecu_state,
+            r.engine_state,
+            u8::from(r.bsg_stuck),
+            u8::from(r.saturated),
+        )?;
+    }
+    w.flush()
+}
+
+/// Writes any serialisable value as pretty JSON.
+pub fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
+    std::fs::write(path, text + "\n")
+}
+
+/// Writes trace.csv, summary.json and plot.svg of one run into `dir`.
+pub fn write_run(dir: &Path, run: &SimRun, ratio: f64) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    write_trace_csv(&dir.join("trace.csv"), &run.trace, ratio)?;
+    write_json(&dir.join("summary.json"), &run.summary)?;
+    let title = format!(
+        "{}: {} tuning",
+        run.summary.scenario,
+        run.summary.tuning.kind.as_str()
+    );
+    super::plot::fig8(&dir.join("plot.svg"), &[(title.as_str(), run)], ratio)
+        .map_err(std::io::Error::other)
+}

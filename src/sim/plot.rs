@@ -1,0 +1,109 @@
+//! Plots like the paper's Fig. 8: speeds, BSG torque and belt torque against time, one column
+//! per run (stiff | active damping), shared axes so the columns compare at a glance. SVG, drawn
+//! with plotters (no font files needed; the viewer renders the text).
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::SimRun;
+
+/// Draws a 3-row figure with one column per `(title, run)`.
+pub fn fig8(path: &Path, runs: &[(&str, &SimRun)], ratio: f64) -> Result<(), String> {
+    let cols = runs.len().max(1) as u32;
+    let root = SVGBackend::new(path, (560 * cols, 900)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let rpm = crate::rad_s_to_rpm;
+    let all = || runs.iter().flat_map(|(_, r)| r.trace.iter());
+    let t_max = all().map(|r| r.t_s).fold(0.0, f64::max).max(1e-3);
+    let range = |f: &dyn Fn(&super::TraceRow) -> [f64; 2]| {
+        let (lo, hi) = all()
+            .flat_map(f)
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(v), b.max(v))
+            });
+        if lo.is_finite() && hi > lo {
+            let pad = 0.05 * (hi - lo);
+            (lo - pad, hi + pad)
+        } else {
+            (-1.0, 1.0)
+        }
+    };
+    let speed_rng = range(&|r| [rpm(r.omega_ice_rad_s), rpm(r.omega_bsg_rad_s / ratio)]);
+    let torque_rng = range(&|r| [r.bsg_torque_nm, r.torque_request_nm]);
+    let belt_rng = range(&|r| [r.belt_torque_nm, r.belt_torque_nm]);
+
+    let columns = root.split_evenly((1, cols as usize));
+    for (col, (title, run)) in columns.iter().zip(runs) {
+        let (top, rest) = col.split_vertically(40);
+        top.titled(title, ("sans-serif", 20))
+            .map_err(|e| e.to_string())?;
+        let rows = rest.split_evenly((3, 1));
+        type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::TraceRow) -> f64>);
+        let panels: [(&str, (f64, f64), Vec<Series>); 3] = [
+            (
+                "speed [rpm] (BSG referred to crank)",
+                speed_rng,
+                vec![
+                    ("crank", BLUE, Box::new(move |r| rpm(r.omega_ice_rad_s))),
+                    (
+                        "BSG / i",
+                        RED,
+                        Box::new(move |r| rpm(r.omega_bsg_rad_s / ratio)),
+                    ),
+                    (
+                        "reference / i",
+                        BLACK,
+                        Box::new(move |r| rpm(r.speed_ref_rad_s / ratio)),
+                    ),
+                ],
+            ),
+            (
+                "BSG torque [N m]",
+                torque_rng,
+                vec![
+                    ("request", BLACK, Box::new(|r| r.torque_request_nm)),
+                    ("actual", RED, Box::new(|r| r.bsg_torque_nm)),
+                ],
+            ),
+            (
+                "belt torque at crank [N m]",
+                belt_rng,
+                vec![("belt", BLUE, Box::new(|r| r.belt_torque_nm))],
+            ),
+        ];
+        for (area, (label, (y0, y1), series)) in rows.iter().zip(panels) {
+            let mut chart = ChartBuilder::on(area)
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(55)
+                .caption(label, ("sans-serif", 15))
+                .build_cartesian_2d(0.0..t_max, y0..y1)
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("t [s]")
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (name, color, f) in series {
+                chart
+                    .draw_series(LineSeries::new(
+                        run.trace.iter().map(|r| (r.t_s, f(r))),
+                        &color,
+                    ))
+                    .map_err(|e| e.to_string())?
+                    .label(name)
+                    .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], color));
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()
+                .map_err(|e| e.to_string())?;
+        }
+    }
+    root.present().map_err(|e| e.to_string())
+}
