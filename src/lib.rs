@@ -7,11 +7,15 @@
 //!   parameters, the I-P speed controller and the engine-start sequence;
 //! - [`sim`]: the offline simulator that runs plant and ECU faster than real time and reduces a
 //!   run to the figures the reference paper reports;
-//! - [`config`]: the scenario file (TOML), its includes, `--set` overrides and validation.
+//! - [`config`]: the scenario file (TOML), its includes, `--set` overrides and validation;
+//! - [`dbc`]: the DBC contract: loader, codec, E2E protection, receive monitor, transmit schedule;
+//! - [`bus`]: the bus trait and the in-process backend.
 //!
 //! The binary `bsg-hil` (src/main.rs) is the only place that does I/O for a user.
 
+pub mod bus;
 pub mod config;
+pub mod dbc;
 pub mod ecu;
 pub mod plant;
 pub mod sim;

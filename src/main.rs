@@ -9,7 +9,10 @@ use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 
 use bsg_hil::config::{ConfigError, Scenario, TuningKind};
+use bsg_hil::dbc::DbcError;
 use bsg_hil::sim;
+
+mod dbc_cmd;
 
 #[derive(Parser)]
 #[command(
@@ -51,6 +54,11 @@ enum Cmd {
         #[arg(long, value_name = "N")]
         bench: Option<u32>,
     },
+    /// DBC tools: check a file, decode candump frames to JSON, encode a frame.
+    Dbc {
+        #[command(subcommand)]
+        cmd: DbcCmd,
+    },
     /// Print the tunings computed for a scenario and their discrete-time stability, as JSON.
     Tuning {
         /// Scenario file (TOML).
@@ -61,13 +69,63 @@ enum Cmd {
     },
 }
 
+#[derive(Subcommand)]
+enum DbcCmd {
+    /// Load and validate DBC files; print messages, signals, cycle times and bus load.
+    /// Exit 0 if every file is usable, else 2 with the file and line.
+    Check {
+        /// DBC files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Print one JSON object per file instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Decode candump frames (`123#DEADBEEF`, or candump log/screen lines on stdin) to JSON lines.
+    Decode {
+        /// The DBC.
+        #[arg(long)]
+        dbc: PathBuf,
+        /// Frames; none: read lines from stdin.
+        frames: Vec<String>,
+    },
+    /// Encode one frame and print it in candump format (`ID#DATA`). Signals not named are 0;
+    /// the E2E counter is as given (default 0) and the CRC is computed.
+    Encode {
+        /// The DBC.
+        #[arg(long)]
+        dbc: PathBuf,
+        /// Message name.
+        message: String,
+        /// SIGNAL=VALUE (a number or a value-table label).
+        signals: Vec<String>,
+        /// Take every value as given, E2E CRC included (no protection filled in).
+        #[arg(long)]
+        raw: bool,
+    },
+    /// Benchmark: per-frame cost of encode + E2E + monitor + decode over the DBC's cyclic
+    /// messages, printed with a reference measured in the same run.
+    Bench {
+        /// The DBC.
+        #[arg(long, default_value = "dbc/bsg_p0.dbc")]
+        dbc: PathBuf,
+        /// Frames to process.
+        #[arg(long, default_value_t = 2_000_000)]
+        frames: u64,
+    },
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("bsg-hil: error: {e:#}");
-            if e.chain().any(|c| c.downcast_ref::<ConfigError>().is_some()) {
+            if e.chain().any(|c| {
+                c.downcast_ref::<ConfigError>().is_some()
+                    || c.downcast_ref::<DbcError>().is_some()
+                    || c.downcast_ref::<dbc_cmd::UsageError>().is_some()
+            }) {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)
@@ -97,6 +155,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             run_sim(&s, &kinds, &out)
         }
+        Cmd::Dbc { cmd } => match cmd {
+            DbcCmd::Check { files, json } => dbc_cmd::check(&files, json),
+            DbcCmd::Decode { dbc, frames } => dbc_cmd::decode(&dbc, &frames),
+            DbcCmd::Encode {
+                dbc,
+                message,
+                signals,
+                raw,
+            } => dbc_cmd::encode(&dbc, &message, &signals, raw),
+            DbcCmd::Bench { dbc, frames } => dbc_cmd::bench(&dbc, frames.max(1)),
+        },
         Cmd::Tuning { scenario, set } => {
             let s = Scenario::load(&scenario, &set)?;
             let mut v = Vec::new();

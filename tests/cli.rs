@@ -123,3 +123,136 @@ fn sim_writes_trace_summary_and_plots() {
         .is_some());
     assert!(d.join("comparison.svg").exists());
 }
+
+#[test]
+fn dbc_check_decode_encode_as_a_user_meets_them() {
+    let ok = bin()
+        .args(["dbc", "check", "dbc/bsg_p0.dbc"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&ok.stdout);
+    assert!(ok.status.success());
+    assert!(text.contains("ECU_TorqueReq") && text.contains("1 ms") && text.contains("bus load"));
+    // Encode then decode: the same physical values, a valid CRC.
+    let enc = bin()
+        .args([
+            "dbc",
+            "encode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "ECU_TorqueReq",
+            "TorqueReq=12.5",
+            "OpMode=TorqueControl",
+            "Enable=1",
+            "Counter=3",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        enc.status.success(),
+        "{}",
+        String::from_utf8_lossy(&enc.stderr)
+    );
+    let frame = String::from_utf8_lossy(&enc.stdout).trim().to_string();
+    assert!(frame.starts_with("100#"), "{frame}");
+    let dec = bin()
+        .args(["dbc", "decode", "--dbc", "dbc/bsg_p0.dbc", &frame])
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&dec.stdout).unwrap();
+    assert_eq!(v["message"], "ECU_TorqueReq");
+    assert_eq!(v["signals"]["TorqueReq"], 12.5);
+    assert_eq!(v["signals"]["Counter"], 3.0);
+    assert_eq!(v["labels"]["OpMode"], "TorqueControl");
+    assert_eq!(v["e2e_crc_ok"], true);
+    // Out of range on encode: exit 2 naming the signal and the range.
+    fails_with_2(
+        &[
+            "dbc",
+            "encode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "ECU_TorqueReq",
+            "TorqueReq=250",
+        ],
+        &["ECU_TorqueReq.TorqueReq", "outside the DBC range"],
+    );
+    fails_with_2(
+        &["dbc", "encode", "--dbc", "dbc/bsg_p0.dbc", "NoSuchMessage"],
+        &["NoSuchMessage"],
+    );
+    fails_with_2(
+        &["dbc", "decode", "--dbc", "dbc/bsg_p0.dbc", "not-a-frame"],
+        &["not a CAN frame"],
+    );
+    // Unknown IDs and wrong DLCs are reported per frame, not fatal.
+    let dec = bin()
+        .args([
+            "dbc",
+            "decode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "555#00",
+            "100#0000",
+        ])
+        .output()
+        .unwrap();
+    assert!(dec.status.success());
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&dec.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines[0]["error"], "ID not in the DBC");
+    assert!(lines[1]["error"].as_str().unwrap().contains("DLC 2"));
+}
+
+#[test]
+fn hostile_dbc_files_exit_2_with_file_and_line() {
+    let d = tmpdir("hostile");
+    let good = std::fs::read_to_string("dbc/bsg_p0.dbc").unwrap();
+    let cases: Vec<(&str, Vec<u8>, &str)> = vec![
+        (
+            "truncated.dbc",
+            good.as_bytes()[..good.len() / 3].to_vec(),
+            "truncated.dbc:",
+        ),
+        (
+            "overlap.dbc",
+            good.replace("SG_ Enable : 15|1@1+", "SG_ Enable : 14|1@1+")
+                .into_bytes(),
+            "overlaps",
+        ),
+        (
+            "past_end.dbc",
+            good.replace("SG_ TorqueReq : 16|16@1-", "SG_ TorqueReq : 24|16@1-")
+                .into_bytes(),
+            "do not fit",
+        ),
+        (
+            "absurd.dbc",
+            good.replace(
+                "BO_ 256 ECU_TorqueReq: 4 ECU",
+                "BO_ 256 ECU_TorqueReq: 99999 ECU",
+            )
+            .into_bytes(),
+            "exceeds 64",
+        ),
+        (
+            "garbage.dbc",
+            (0..4096u32)
+                .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+                .collect(),
+            "garbage.dbc",
+        ),
+        ("empty.dbc", Vec::new(), "empty.dbc"),
+    ];
+    for (name, bytes, needle) in cases {
+        let p = d.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        fails_with_2(&["dbc", "check", p.to_str().unwrap()], &[needle]);
+    }
+    fails_with_2(
+        &["dbc", "check", "dbc/bsg_p0.dbc", "no/such.dbc"],
+        &["no/such.dbc", "cannot read"],
+    );
+}

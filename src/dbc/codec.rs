@@ -1,0 +1,267 @@
+//! Signal codec: raw bits ↔ physical values for Intel and Motorola byte order, unsigned, signed
+//! and IEEE float signals, factor and offset, multiplexed messages.
+//!
+//! Frames of up to 8 bytes take a fast path (the payload as one u64, one shift and mask per
+//! signal); longer (CAN FD) frames go bit by bit over positions precomputed at load. Nothing
+//! allocates: decoded values go into a caller's slice, encoded bytes into a caller's buffer.
+//! Out-of-range values on encode are errors, never a silent wrap or clamp.
+
+use super::{MessageDef, Mux, SignalDef, ValueKind};
+
+/// Why a value could not be encoded. Carries the signal index; names are looked up at the edge.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum EncodeError {
+    /// NaN or infinite.
+    #[error("signal #{0}: value is not finite")]
+    NotFinite(usize),
+    /// Outside the DBC's [min|max].
+    #[error("signal #{signal}: {value} outside [{min}, {max}]")]
+    OutOfRange {
+        /// Signal index.
+        signal: usize,
+        /// Value.
+        value: f64,
+        /// Min.
+        min: f64,
+        /// Max.
+        max: f64,
+    },
+    /// Within range but not representable in the signal's bits.
+    #[error("signal #{signal}: {value} does not fit in its bits")]
+    DoesNotFit {
+        /// Signal index.
+        signal: usize,
+        /// Value.
+        value: f64,
+    },
+    /// The buffer or value slice is too short.
+    #[error("buffer too short")]
+    Buffer,
+}
+
+/// Result of decoding one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Decoded {
+    /// Index of the first signal outside its [min|max], if any.
+    pub out_of_range: Option<usize>,
+}
+
+/// (byte, bit) positions of a signal, LSB first, or None if it does not fit in `frame_bytes`.
+pub fn bit_positions(
+    start_bit: u64,
+    size: u64,
+    little_endian: bool,
+    frame_bytes: usize,
+) -> Option<Vec<(u16, u8)>> {
+    if size == 0 || size > 64 || start_bit >= 8 * frame_bytes as u64 {
+        return None;
+    }
+    let mut v = Vec::with_capacity(size as usize);
+    if little_endian {
+        for k in 0..size {
+            let p = start_bit + k;
+            v.push(((p / 8) as u16, (p % 8) as u8));
+        }
+    } else {
+        let mut p = start_bit as i64;
+        for k in 0..size {
+            if p < 0 {
+                return None;
+            }
+            v.push(((p / 8) as u16, (p % 8) as u8));
+            if k + 1 < size {
+                p = if p % 8 == 0 { p + 15 } else { p - 1 };
+            }
+        }
+        v.reverse();
+    }
+    v.iter()
+        .all(|&(b, _)| (b as usize) < frame_bytes)
+        .then_some(v)
+}
+
+#[inline]
+fn mask(size: u32) -> u64 {
+    if size >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << size) - 1
+    }
+}
+
+#[inline]
+fn fast_shift(s: &SignalDef) -> u32 {
+    if s.little_endian {
+        s.start_bit
+    } else {
+        let msb_lin = (s.start_bit / 8) * 8 + 7 - s.start_bit % 8;
+        63 - (msb_lin + s.size - 1)
+    }
+}
+
+#[inline]
+fn word(data: &[u8], le: bool) -> u64 {
+    let mut b = [0u8; 8];
+    let n = data.len().min(8);
+    b[..n].copy_from_slice(&data[..n]);
+    if le {
+        u64::from_le_bytes(b)
+    } else {
+        u64::from_be_bytes(b)
+    }
+}
+
+/// Raw bits of a signal (the payload must be at least the message size).
+#[inline]
+pub fn extract_raw(s: &SignalDef, data: &[u8], frame_bytes: usize) -> u64 {
+    if frame_bytes <= 8 {
+        (word(data, s.little_endian) >> fast_shift(s)) & mask(s.size)
+    } else {
+        let mut raw = 0u64;
+        for (k, &(byte, bit)) in s.bits.iter().enumerate() {
+            raw |= u64::from((data[byte as usize] >> bit) & 1) << k;
+        }
+        raw
+    }
+}
+
+/// Writes raw bits of a signal into the payload.
+#[inline]
+pub fn insert_raw(s: &SignalDef, raw: u64, data: &mut [u8], frame_bytes: usize) {
+    let raw = raw & mask(s.size);
+    if frame_bytes <= 8 {
+        let sh = fast_shift(s);
+        let mut w = word(data, s.little_endian);
+        w = (w & !(mask(s.size) << sh)) | (raw << sh);
+        let b = if s.little_endian {
+            w.to_le_bytes()
+        } else {
+            w.to_be_bytes()
+        };
+        let n = data.len().min(8);
+        data[..n].copy_from_slice(&b[..n]);
+    } else {
+        for (k, &(byte, bit)) in s.bits.iter().enumerate() {
+            let v = ((raw >> k) & 1) as u8;
+            let d = &mut data[byte as usize];
+            *d = (*d & !(1 << bit)) | (v << bit);
+        }
+    }
+}
+
+/// Physical value of raw bits.
+#[inline]
+pub fn raw_to_physical(s: &SignalDef, raw: u64) -> f64 {
+    let v = match s.kind {
+        ValueKind::Unsigned => raw as f64,
+        ValueKind::Signed => {
+            let sh = 64 - s.size;
+            (((raw << sh) as i64) >> sh) as f64
+        }
+        ValueKind::Float32 => f32::from_bits(raw as u32) as f64,
+        ValueKind::Float64 => f64::from_bits(raw),
+    };
+    v * s.factor + s.offset
+}
+
+/// Raw integer value of a signal as its value table sees it (sign-extended for signed signals).
+#[inline]
+pub fn raw_as_i64(s: &SignalDef, raw: u64) -> i64 {
+    match s.kind {
+        ValueKind::Signed => {
+            let sh = 64 - s.size;
+            ((raw << sh) as i64) >> sh
+        }
+        _ => raw as i64,
+    }
+}
+
+/// Raw bits for a physical value, checking range and fit.
+pub fn physical_to_raw(s: &SignalDef, idx: usize, value: f64) -> Result<u64, EncodeError> {
+    if !value.is_finite() {
+        return Err(EncodeError::NotFinite(idx));
+    }
+    if s.has_range() {
+        let tol = 1e-9 * (s.max - s.min).abs().max(s.factor.abs());
+        if value < s.min - tol || value > s.max + tol {
+            return Err(EncodeError::OutOfRange {
+                signal: idx,
+                value,
+                min: s.min,
+                max: s.max,
+            });
+        }
+    }
+    let scaled = (value - s.offset) / s.factor;
+    match s.kind {
+        ValueKind::Float32 => Ok(u64::from((scaled as f32).to_bits())),
+        ValueKind::Float64 => Ok(scaled.to_bits()),
+        ValueKind::Unsigned => {
+            let r = scaled.round();
+            if r < 0.0 || r > mask(s.size) as f64 {
+                return Err(EncodeError::DoesNotFit { signal: idx, value });
+            }
+            Ok(r as u64)
+        }
+        ValueKind::Signed => {
+            let r = scaled.round();
+            let lim = 2f64.powi(s.size as i32 - 1);
+            if r < -lim || r > lim - 1.0 {
+                return Err(EncodeError::DoesNotFit { signal: idx, value });
+            }
+            Ok((r as i64) as u64 & mask(s.size))
+        }
+    }
+}
+
+/// Whether a signal is present in this frame (multiplexing); `switch` is the decoded raw switch.
+#[inline]
+pub fn present(s: &SignalDef, switch: Option<u64>, extended_mux: bool) -> bool {
+    match s.mux {
+        Mux::Plain | Mux::Switch => true,
+        Mux::When(v) => !extended_mux && switch == Some(v),
+    }
+}
+
+/// Decodes every signal of a frame into `out` (NaN for multiplexed signals not present).
+/// `data` must hold at least `m.size` bytes.
+pub fn decode(m: &MessageDef, data: &[u8], out: &mut [f64]) -> Decoded {
+    let switch = m
+        .mux_switch
+        .map(|i| extract_raw(&m.signals[i], data, m.size));
+    let mut out_of_range = None;
+    for (i, (s, o)) in m.signals.iter().zip(out.iter_mut()).enumerate() {
+        if !present(s, switch, m.extended_mux) {
+            *o = f64::NAN;
+            continue;
+        }
+        let v = raw_to_physical(s, extract_raw(s, data, m.size));
+        let tol = 1e-9 * (s.max - s.min).abs().max(s.factor.abs());
+        if out_of_range.is_none() && s.has_range() && !(v >= s.min - tol && v <= s.max + tol) {
+            out_of_range = Some(i);
+        }
+        *o = v;
+    }
+    Decoded { out_of_range }
+}
+
+/// Encodes `values` (one per signal; multiplexed signals not selected by the switch value are
+/// skipped) into `data[..m.size]`, zeroing it first.
+pub fn encode(m: &MessageDef, values: &[f64], data: &mut [u8]) -> Result<(), EncodeError> {
+    if data.len() < m.size || values.len() < m.signals.len() {
+        return Err(EncodeError::Buffer);
+    }
+    data[..m.size].fill(0);
+    let switch = match m.mux_switch {
+        Some(i) => Some(physical_to_raw(&m.signals[i], i, values[i])?),
+        None => None,
+    };
+    for (i, s) in m.signals.iter().enumerate() {
+        if !present(s, switch, m.extended_mux) {
+            continue;
+        }
+        let raw = physical_to_raw(s, i, values[i])?;
+        insert_raw(s, raw, data, m.size);
+    }
+    Ok(())
+}

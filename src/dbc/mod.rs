@@ -1,0 +1,715 @@
+//! The DBC contract: load a DBC file at run time, check it, and compile it into a message table
+//! the codec, the E2E protection, the receive monitor and the transmit scheduler work from.
+//!
+//! Parsing is the can-dbc crate's; this module resolves what the bench needs from it:
+//! - timing per message: `GenMsgCycleTime` (ms; falling back to the `BA_DEF_DEF_` default), gated
+//!   on `GenMsgSendType` (a non-cyclic message has no cycle even if the default says so), and
+//!   `GenMsgTimeoutTime` (ms; default [`DEFAULT_TIMEOUT_CYCLES`] cycles);
+//! - E2E protection per message, declared by attributes, not by signal names:
+//!   `E2EDataID` (message, 0..65535) and `E2ESignalType` (signal: `Counter` or `CRC`);
+//! - value tables (`VAL_`), float signals (`SIG_VALTYPE_`), multiplexing.
+//!
+//! Validation rejects what would make the codec wrong or unsafe: a signal past the frame end or
+//! of size 0 or over 64 bits, overlapping signals (multiplex-aware), a zero or non-finite
+//! factor, a float signal not 32/64 bits, an inverted range, a frame over 64 bytes, duplicate
+//! IDs or names, E2E declarations that do not fit (counter not 4 bits, CRC not 8 bits, both
+//! needed). Every error names the file and, where it has one, the line.
+
+pub mod candump;
+pub mod codec;
+pub mod e2e;
+pub mod monitor;
+pub mod tx;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use can_dbc::{
+    AttributeDefinition, AttributeValue, AttributeValueType, ByteOrder, MultiplexIndicator,
+};
+
+/// Largest DBC file accepted (a real one is well below 1 MiB).
+pub const MAX_FILE_BYTES: u64 = 16 << 20;
+/// Timeout of a cyclic message without `GenMsgTimeoutTime`, in cycles.
+pub const DEFAULT_TIMEOUT_CYCLES: f64 = 3.0;
+
+/// A DBC that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum DbcError {
+    /// Unreadable file.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// File.
+        file: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Larger than [`MAX_FILE_BYTES`].
+    #[error("{file}: {bytes} bytes is not a plausible DBC file (limit {MAX_FILE_BYTES})")]
+    TooLarge {
+        /// File.
+        file: PathBuf,
+        /// Size.
+        bytes: u64,
+    },
+    /// Syntax error from the parser.
+    #[error("{file}:{line}: DBC syntax error: {message}")]
+    Syntax {
+        /// File.
+        file: PathBuf,
+        /// 1-based line (0 if unknown).
+        line: usize,
+        /// The parser's message.
+        message: String,
+    },
+    /// Parsed, but not usable.
+    #[error("{file}:{line}: {message}")]
+    Invalid {
+        /// File.
+        file: PathBuf,
+        /// 1-based line (0 if unknown).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Signal value encoding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ValueKind {
+    /// Unsigned integer.
+    Unsigned,
+    /// Two's complement integer.
+    Signed,
+    /// IEEE 754 single.
+    Float32,
+    /// IEEE 754 double.
+    Float64,
+}
+
+/// Multiplexing role of a signal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mux {
+    /// Always present.
+    Plain,
+    /// The multiplexor switch.
+    Switch,
+    /// Present when the switch has this value.
+    When(u64),
+}
+
+/// E2E role of a signal (attribute `E2ESignalType`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum E2eRole {
+    /// A data signal.
+    None,
+    /// 4-bit alive counter.
+    Counter,
+    /// CRC-8 SAE J1850 over data ID and payload.
+    Crc,
+}
+
+/// One signal, compiled.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SignalDef {
+    /// Name.
+    pub name: String,
+    /// DBC start bit (LSB for Intel, MSB in the sawtooth numbering for Motorola).
+    pub start_bit: u32,
+    /// Width in bits.
+    pub size: u32,
+    /// Intel (little endian) or Motorola (big endian).
+    pub little_endian: bool,
+    /// Encoding.
+    pub kind: ValueKind,
+    /// Physical = raw × factor + offset.
+    pub factor: f64,
+    /// Offset.
+    pub offset: f64,
+    /// Physical minimum (with `max`: no range when both are 0).
+    pub min: f64,
+    /// Physical maximum.
+    pub max: f64,
+    /// Unit.
+    pub unit: String,
+    /// Multiplexing role.
+    pub mux: Mux,
+    /// E2E role.
+    pub e2e: E2eRole,
+    /// Value table (raw value → label).
+    pub values: Vec<(i64, String)>,
+    /// 1-based line of the `SG_` in the file.
+    pub line: usize,
+    /// Precomputed (byte, bit) positions, LSB first (for the generic path and overlap checks).
+    #[serde(skip)]
+    pub(crate) bits: Vec<(u16, u8)>,
+}
+
+impl SignalDef {
+    /// The range check applies (DBC convention: `[0|0]` means no range).
+    pub fn has_range(&self) -> bool {
+        !(self.min == 0.0 && self.max == 0.0)
+    }
+
+    /// Label of a raw value from the value table.
+    pub fn label(&self, raw: i64) -> Option<&str> {
+        self.values
+            .iter()
+            .find(|v| v.0 == raw)
+            .map(|v| v.1.as_str())
+    }
+
+    /// Physical resolution (one raw step).
+    pub fn resolution(&self) -> f64 {
+        match self.kind {
+            ValueKind::Float32 | ValueKind::Float64 => 0.0,
+            _ => self.factor.abs(),
+        }
+    }
+}
+
+/// One message, compiled.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MessageDef {
+    /// Name.
+    pub name: String,
+    /// CAN ID without flags.
+    pub id: u32,
+    /// 29-bit ID.
+    pub extended: bool,
+    /// Frame length in bytes (the DLC it must have).
+    pub size: usize,
+    /// Transmitter node.
+    pub transmitter: Option<String>,
+    /// `GenMsgSendType` as resolved (None: attribute not defined).
+    pub send_type: Option<String>,
+    /// Cycle time if cyclic.
+    pub cycle_s: Option<f64>,
+    /// Receive timeout if cyclic.
+    pub timeout_s: Option<f64>,
+    /// E2E data ID if protected.
+    pub e2e_data_id: Option<u16>,
+    /// Index of the counter signal.
+    pub counter: Option<usize>,
+    /// Index of the CRC signal.
+    pub crc: Option<usize>,
+    /// Index of the multiplexor switch.
+    pub mux_switch: Option<usize>,
+    /// Uses extended multiplexing (`SG_MUL_VAL_`): decoded without the multiplexed signals.
+    pub extended_mux: bool,
+    /// Signals.
+    pub signals: Vec<SignalDef>,
+    /// 1-based line of the `BO_`.
+    pub line: usize,
+}
+
+impl MessageDef {
+    /// Index of a signal by name.
+    pub fn signal_index(&self, name: &str) -> Option<usize> {
+        self.signals.iter().position(|s| s.name == name)
+    }
+
+    /// Worst-case frame length on the wire in bits (classic CAN, bit stuffing included).
+    pub fn wire_bits(&self) -> u32 {
+        frame_bits_worst_case(self.extended, self.size.min(8) as u32)
+    }
+}
+
+/// Worst-case bits of a classic CAN data frame with `n` data bytes, stuffing and the 3-bit
+/// interframe space included (the standard bound: `g + 8n + ⌊(g' + 8n − 1)/4⌋` with g = 47 or 67
+/// unstuffable-inclusive, g' = 34 or 54 stuffable).
+pub fn frame_bits_worst_case(extended: bool, n: u32) -> u32 {
+    let (g, s) = if extended { (67, 54) } else { (47, 34) };
+    g + 8 * n + (s + 8 * n - 1) / 4
+}
+
+/// A loaded and validated DBC.
+#[derive(Debug, Clone)]
+pub struct Database {
+    /// Source file.
+    pub file: PathBuf,
+    /// Messages in file order.
+    pub messages: Vec<MessageDef>,
+    by_key: HashMap<u32, usize>,
+}
+
+/// Key of an ID in the lookup table: the ID with bit 31 set for extended frames.
+pub fn id_key(id: u32, extended: bool) -> u32 {
+    if extended {
+        id | 0x8000_0000
+    } else {
+        id
+    }
+}
+
+impl Database {
+    /// Loads and validates a DBC file.
+    pub fn load(path: &Path) -> Result<Database, DbcError> {
+        let meta = std::fs::metadata(path).map_err(|source| DbcError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        if meta.len() > MAX_FILE_BYTES {
+            return Err(DbcError::TooLarge {
+                file: path.to_path_buf(),
+                bytes: meta.len(),
+            });
+        }
+        let bytes = std::fs::read(path).map_err(|source| DbcError::Io {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// Parses and validates DBC text given as bytes (UTF-8, else Windows-1252).
+    pub fn from_bytes(file: &Path, bytes: &[u8]) -> Result<Database, DbcError> {
+        let text: std::borrow::Cow<str> = match std::str::from_utf8(bytes) {
+            Ok(t) => t.into(),
+            Err(_) => {
+                can_dbc::decode_cp1252(bytes).unwrap_or_else(|| String::from_utf8_lossy(bytes))
+            }
+        };
+        let text = text.as_ref();
+        // The parser copes with anything as text, but it recurses; bound the work on hostile input.
+        if text.contains('\0') {
+            return Err(DbcError::Syntax {
+                file: file.to_path_buf(),
+                line: text[..text.find('\0').unwrap_or(0)].lines().count().max(1),
+                message: "NUL byte: this is not a text file".into(),
+            });
+        }
+        let dbc = match std::panic::catch_unwind(|| can_dbc::Dbc::try_from(text)) {
+            Ok(Ok(d)) => d,
+            Ok(Err(e)) => {
+                let message = e.to_string();
+                return Err(DbcError::Syntax {
+                    file: file.to_path_buf(),
+                    line: pest_line(&message),
+                    message: message.replace('\n', " "),
+                });
+            }
+            Err(_) => {
+                return Err(DbcError::Syntax {
+                    file: file.to_path_buf(),
+                    line: 0,
+                    message: "the parser failed on this input".into(),
+                })
+            }
+        };
+        compile(file, text, &dbc)
+    }
+
+    /// Message by ID.
+    pub fn by_id(&self, id: u32, extended: bool) -> Option<(usize, &MessageDef)> {
+        self.by_key
+            .get(&id_key(id, extended))
+            .map(|&i| (i, &self.messages[i]))
+    }
+
+    /// Message by name.
+    pub fn by_name(&self, name: &str) -> Option<(usize, &MessageDef)> {
+        self.messages
+            .iter()
+            .enumerate()
+            .find(|(_, m)| m.name == name)
+    }
+
+    /// Resolves `Message.Signal` to (message index, signal index).
+    pub fn resolve(&self, dotted: &str) -> Result<(usize, usize), String> {
+        let (m, s) = dotted
+            .split_once('.')
+            .ok_or_else(|| format!("`{dotted}` is not of the form Message.Signal"))?;
+        let (mi, msg) = self
+            .by_name(m)
+            .ok_or_else(|| format!("no message `{m}` in the DBC"))?;
+        let si = msg
+            .signal_index(s)
+            .ok_or_else(|| format!("message `{m}` has no signal `{s}`"))?;
+        Ok((mi, si))
+    }
+
+    /// Bus load of all cyclic messages at a bit rate, worst-case stuffing.
+    pub fn bus_load(&self, bitrate: f64) -> f64 {
+        self.messages
+            .iter()
+            .filter_map(|m| m.cycle_s.map(|c| m.wire_bits() as f64 / c))
+            .fold(0.0, |a, b| a + b)
+            / bitrate
+    }
+}
+
+/// Extracts the line from a pest message (` --> 12:5`).
+fn pest_line(msg: &str) -> usize {
+    msg.split("-->")
+        .nth(1)
+        .and_then(|r| r.trim().split(':').next())
+        .and_then(|l| l.trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// 1-based line of the first line starting with `prefix` (after whitespace), from `from` on.
+fn find_line(text: &str, from: usize, pred: impl Fn(&str) -> bool) -> usize {
+    text.lines()
+        .enumerate()
+        .skip(from.saturating_sub(1))
+        .find(|(_, l)| pred(l.trim_start()))
+        .map_or(0, |(i, _)| i + 1)
+}
+
+fn attr_number(v: &AttributeValue) -> Option<f64> {
+    match v {
+        AttributeValue::Uint(u) => Some(*u as f64),
+        AttributeValue::Int(i) => Some(*i as f64),
+        AttributeValue::Double(d) => Some(*d),
+        AttributeValue::String(_) => None,
+    }
+}
+
+/// Resolves an enum attribute to its label (values may be given as index or as label).
+fn enum_label(dbc: &can_dbc::Dbc, name: &str, v: &AttributeValue) -> Option<String> {
+    let labels = dbc.attribute_definitions.iter().find_map(|d| match d {
+        AttributeDefinition::Message(n, AttributeValueType::Enum(l))
+        | AttributeDefinition::Signal(n, AttributeValueType::Enum(l))
+            if n == name =>
+        {
+            Some(l)
+        }
+        _ => None,
+    });
+    match v {
+        AttributeValue::String(s) => Some(s.clone()),
+        other => {
+            let i = attr_number(other)? as usize;
+            labels.and_then(|l| l.get(i).cloned())
+        }
+    }
+}
+
+fn numeric(v: &can_dbc::NumericValue) -> f64 {
+    match *v {
+        can_dbc::NumericValue::Uint(u) => u as f64,
+        can_dbc::NumericValue::Int(i) => i as f64,
+        can_dbc::NumericValue::Double(d) => d,
+    }
+}
+
+/// Send types that mean "sent on a cycle".
+fn is_cyclic_send_type(t: &str) -> bool {
+    let t = t.to_ascii_lowercase();
+    t.starts_with("cyclic") || t == "ifactive" || t == "cyclicifactive"
+}
+
+fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcError> {
+    let invalid = |line: usize, message: String| DbcError::Invalid {
+        file: file.to_path_buf(),
+        line,
+        message,
+    };
+    let has_send_type = dbc
+        .attribute_definitions
+        .iter()
+        .any(|d| matches!(d, AttributeDefinition::Message(n, _) if n == "GenMsgSendType"));
+    let mut messages = Vec::with_capacity(dbc.messages.len());
+    let mut by_key = HashMap::new();
+    for m in &dbc.messages {
+        let (id, extended) = match m.id {
+            can_dbc::MessageId::Standard(id) => (u32::from(id), false),
+            can_dbc::MessageId::Extended(id) => (id & 0x1FFF_FFFF, true),
+        };
+        // can-dbc keeps the DBC's raw decimal ID; find the line by it.
+        let raw_id = m.id.raw();
+        let line = find_line(text, 1, |l| {
+            l.starts_with("BO_ ") && l[4..].trim_start().starts_with(&format!("{raw_id} "))
+        });
+        let size = usize::try_from(m.size).unwrap_or(usize::MAX);
+        if size > 64 {
+            return Err(invalid(
+                line,
+                format!(
+                    "message {}: size {} bytes exceeds 64 (CAN FD maximum)",
+                    m.name, m.size
+                ),
+            ));
+        }
+        if !extended && id > 0x7FF {
+            return Err(invalid(
+                line,
+                format!("message {}: standard ID {id:#x} exceeds 11 bits", m.name),
+            ));
+        }
+        let key = id_key(id, extended);
+        if by_key.insert(key, messages.len()).is_some() {
+            return Err(invalid(
+                line,
+                format!("message {}: ID {id:#x} defined twice", m.name),
+            ));
+        }
+        if messages.iter().any(|x: &MessageDef| x.name == m.name) {
+            return Err(invalid(
+                line,
+                format!("message name {} defined twice", m.name),
+            ));
+        }
+        let send_type = dbc
+            .resolved_message_attribute(m.id, "GenMsgSendType")
+            .and_then(|v| enum_label(dbc, "GenMsgSendType", v));
+        let cyclic = match &send_type {
+            Some(t) => is_cyclic_send_type(t),
+            None => !has_send_type,
+        };
+        let cycle_s = dbc
+            .resolved_message_attribute(m.id, "GenMsgCycleTime")
+            .and_then(attr_number)
+            .filter(|&ms| ms > 0.0 && cyclic)
+            .map(|ms| ms / 1000.0);
+        let timeout_s = cycle_s.map(|c| {
+            dbc.resolved_message_attribute(m.id, "GenMsgTimeoutTime")
+                .and_then(attr_number)
+                .filter(|&ms| ms > 0.0)
+                .map_or(DEFAULT_TIMEOUT_CYCLES * c, |ms| ms / 1000.0)
+        });
+        let e2e_data_id = match dbc
+            .message_attribute(m.id, "E2EDataID")
+            .and_then(attr_number)
+        {
+            Some(v) if (0.0..=65535.0).contains(&v) && v.fract() == 0.0 => Some(v as u16),
+            Some(v) => {
+                return Err(invalid(
+                    line,
+                    format!("message {}: E2EDataID {v} is not in 0..65535", m.name),
+                ))
+            }
+            None => None,
+        };
+        let extended_mux = dbc.extended_multiplex.iter().any(|x| x.message_id == m.id);
+        let mut signals = Vec::with_capacity(m.signals.len());
+        for s in &m.signals {
+            let sline = find_line(text, line + 1, |l| {
+                l.starts_with("SG_ ")
+                    && l[4..].trim_start().split([' ', ':']).next() == Some(s.name.as_str())
+            });
+            let bad = |message: String| {
+                invalid(sline, format!("signal {}.{}: {message}", m.name, s.name))
+            };
+            if s.size == 0 || s.size > 64 {
+                return Err(bad(format!("size {} bits is not in 1..64", s.size)));
+            }
+            if !s.factor.is_finite() || s.factor == 0.0 || !s.offset.is_finite() {
+                return Err(bad(format!(
+                    "factor {} / offset {} unusable",
+                    s.factor, s.offset
+                )));
+            }
+            let kind = match (
+                dbc.extended_value_type_for_signal(m.id, &s.name),
+                s.value_type,
+            ) {
+                (Some(can_dbc::SignalExtendedValueType::IEEEfloat32Bit), _) => ValueKind::Float32,
+                (Some(can_dbc::SignalExtendedValueType::IEEEdouble64bit), _) => ValueKind::Float64,
+                (_, can_dbc::ValueType::Signed) => ValueKind::Signed,
+                (_, can_dbc::ValueType::Unsigned) => ValueKind::Unsigned,
+            };
+            if (kind == ValueKind::Float32 && s.size != 32)
+                || (kind == ValueKind::Float64 && s.size != 64)
+            {
+                return Err(bad(format!("float signal of {} bits", s.size)));
+            }
+            let (min, max) = (numeric(&s.min), numeric(&s.max));
+            if !(min.is_finite() && max.is_finite()) || min > max {
+                return Err(bad(format!("range [{min}|{max}] unusable")));
+            }
+            let mux = match s.multiplexer_indicator {
+                MultiplexIndicator::Plain => Mux::Plain,
+                MultiplexIndicator::Multiplexor => Mux::Switch,
+                MultiplexIndicator::MultiplexedSignal(v) => Mux::When(v),
+                MultiplexIndicator::MultiplexorAndMultiplexedSignal(v) => Mux::When(v),
+            };
+            let little_endian = s.byte_order == ByteOrder::LittleEndian;
+            let bits = codec::bit_positions(s.start_bit, s.size, little_endian, size).ok_or_else(
+                || {
+                    bad(format!(
+                        "bits {}|{} do not fit in {} bytes",
+                        s.start_bit, s.size, size
+                    ))
+                },
+            )?;
+            let e2e = match dbc
+                .resolved_signal_attribute(m.id, &s.name, "E2ESignalType")
+                .and_then(|v| enum_label(dbc, "E2ESignalType", v))
+                .as_deref()
+            {
+                Some("Counter") => E2eRole::Counter,
+                Some("CRC") => E2eRole::Crc,
+                _ => E2eRole::None,
+            };
+            let values = dbc
+                .value_descriptions_for_signal(m.id, &s.name)
+                .map(|v| v.iter().map(|d| (d.id, d.description.clone())).collect())
+                .unwrap_or_default();
+            signals.push(SignalDef {
+                name: s.name.clone(),
+                start_bit: s.start_bit as u32,
+                size: s.size as u32,
+                little_endian,
+                kind,
+                factor: s.factor,
+                offset: s.offset,
+                min,
+                max,
+                unit: s.unit.clone(),
+                mux,
+                e2e,
+                values,
+                line: sline,
+                bits,
+            });
+        }
+        check_overlaps(&m.name, &signals).map_err(|(l, msg)| invalid(l, msg))?;
+        let switches: Vec<usize> = (0..signals.len())
+            .filter(|&i| signals[i].mux == Mux::Switch)
+            .collect();
+        if switches.len() > 1 && !extended_mux {
+            return Err(invalid(
+                line,
+                format!(
+                    "message {}: {} multiplexor switches",
+                    m.name,
+                    switches.len()
+                ),
+            ));
+        }
+        let role = |r: E2eRole| -> Result<Option<usize>, DbcError> {
+            let found: Vec<usize> = (0..signals.len())
+                .filter(|&i| signals[i].e2e == r)
+                .collect();
+            match found.as_slice() {
+                [] => Ok(None),
+                [i] => Ok(Some(*i)),
+                _ => Err(invalid(
+                    line,
+                    format!("message {}: more than one {r:?} signal", m.name),
+                )),
+            }
+        };
+        let (counter, crc) = (role(E2eRole::Counter)?, role(E2eRole::Crc)?);
+        if let Some(i) = counter {
+            let s = &signals[i];
+            if s.size != 4 || s.kind != ValueKind::Unsigned || s.mux != Mux::Plain {
+                return Err(invalid(
+                    s.line,
+                    format!(
+                        "signal {}.{}: an E2E counter is a plain unsigned 4-bit signal",
+                        m.name, s.name
+                    ),
+                ));
+            }
+        }
+        if let Some(i) = crc {
+            let s = &signals[i];
+            if s.size != 8
+                || s.kind != ValueKind::Unsigned
+                || s.start_bit % 8 != if s.little_endian { 0 } else { 7 }
+                || s.mux != Mux::Plain
+            {
+                return Err(invalid(
+                    s.line,
+                    format!(
+                        "signal {}.{}: an E2E CRC is a plain unsigned byte-aligned 8-bit signal",
+                        m.name, s.name
+                    ),
+                ));
+            }
+        }
+        if (counter.is_some() || crc.is_some() || e2e_data_id.is_some())
+            && !(counter.is_some() && crc.is_some() && e2e_data_id.is_some())
+        {
+            return Err(invalid(
+                line,
+                format!(
+                    "message {}: E2E needs E2EDataID, a Counter and a CRC signal together",
+                    m.name
+                ),
+            ));
+        }
+        messages.push(MessageDef {
+            name: m.name.clone(),
+            id,
+            extended,
+            size,
+            transmitter: m.transmitter.clone(),
+            send_type,
+            cycle_s,
+            timeout_s,
+            e2e_data_id,
+            counter,
+            crc,
+            mux_switch: switches.first().copied(),
+            extended_mux,
+            signals,
+            line,
+        });
+    }
+    if messages.is_empty() {
+        return Err(invalid(
+            0,
+            "no message (BO_) in the file: nothing to send or receive".into(),
+        ));
+    }
+    Ok(Database {
+        file: file.to_path_buf(),
+        messages,
+        by_key,
+    })
+}
+
+/// Overlap check: plain signals and the switch must be disjoint; a multiplexed signal must be
+/// disjoint from those and from the others of its multiplexor value. Pairwise on 512-bit masks.
+fn check_overlaps(msg: &str, signals: &[SignalDef]) -> Result<(), (usize, String)> {
+    if signals.len() > MAX_SIGNALS_PER_MESSAGE {
+        return Err((
+            signals.first().map_or(0, |s| s.line),
+            format!(
+                "message {msg}: {} signals (limit {MAX_SIGNALS_PER_MESSAGE})",
+                signals.len()
+            ),
+        ));
+    }
+    let masks: Vec<[u64; 8]> = signals
+        .iter()
+        .map(|s| {
+            let mut m = [0u64; 8];
+            for &(byte, bit) in &s.bits {
+                let k = byte as usize * 8 + bit as usize;
+                m[k / 64] |= 1 << (k % 64);
+            }
+            m
+        })
+        .collect();
+    let group = |s: &SignalDef| match s.mux {
+        Mux::When(v) => Some(v),
+        _ => None,
+    };
+    for i in 0..signals.len() {
+        for j in 0..i {
+            let (a, b) = (&signals[i], &signals[j]);
+            let (ga, gb) = (group(a), group(b));
+            if ga.is_some() && gb.is_some() && ga != gb {
+                continue;
+            }
+            if masks[i].iter().zip(&masks[j]).any(|(x, y)| x & y != 0) {
+                return Err((
+                    a.line,
+                    format!("signal {msg}.{} overlaps {msg}.{}", a.name, b.name),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// More signals than this in one message is not a real DBC.
+pub const MAX_SIGNALS_PER_MESSAGE: usize = 4096;

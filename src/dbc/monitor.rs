@@ -1,0 +1,380 @@
+//! Receive-side monitor: every frame is judged against the DBC, with time passed in.
+//!
+//! Checks, in this order, for a frame of a known ID (an unknown ID is counted, and counted as an
+//! intrusion if so configured):
+//! 1. **DLC** equals the DBC message size, else rejected `wrong_dlc`;
+//! 2. **CRC** (E2E messages), else rejected `crc_error`;
+//! 3. **counter** (E2E messages): advance Δ = (new − last) mod 16. Δ = 1 is in sequence;
+//!    2 ≤ Δ ≤ `max_delta_counter` is accepted with Δ − 1 frames counted `frames_lost`; Δ = 0 is
+//!    rejected `counter_repeat`; a larger Δ is rejected `counter_jump` and the counter resyncs
+//!    to the new value. The first frame after start-up or a timeout only syncs the counter;
+//! 4. **range**: every decoded value within the DBC's [min|max], else rejected `out_of_range`.
+//!
+//! Arrival time: an interval shorter than `early_fraction` × cycle is counted `too_early`
+//! (the frame is still judged on its content: a late frame followed by an on-time one is normal
+//! on a bus; insertions are caught by counter and CRC). Intervals feed jitter statistics.
+//!
+//! **Validity (the debounce).** A message is valid at time t when all three hold:
+//! - its last received frame passed every check (values from a bad frame are never used);
+//! - at least `sync_frames` consecutive frames were accepted since start-up, the last rejection
+//!   or the last timeout;
+//! - the last accepted frame is fresh: t − t_accepted ≤ the DBC timeout (`GenMsgTimeoutTime`).
+//!
+//! A timeout is counted once when a valid message goes stale. Values are kept from the last
+//! accepted frame only.
+
+use serde::Serialize;
+
+use super::{codec, e2e, Database};
+
+/// Monitor settings (documented defaults).
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorConfig {
+    /// Largest accepted counter advance (AUTOSAR MaxDeltaCounter); 2 tolerates one lost frame.
+    pub max_delta_counter: u8,
+    /// Consecutive accepted frames needed to (re)gain validity.
+    pub sync_frames: u32,
+    /// An interval below this fraction of the cycle counts as too early.
+    pub early_fraction: f64,
+    /// Count frames with IDs the DBC does not know as intrusions.
+    pub unknown_id_is_intrusion: bool,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        MonitorConfig {
+            max_delta_counter: 2,
+            sync_frames: 2,
+            early_fraction: 0.5,
+            unknown_id_is_intrusion: false,
+        }
+    }
+}
+
+/// Why a frame was not accepted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reject {
+    /// Length differs from the DBC.
+    WrongDlc,
+    /// CRC mismatch.
+    CrcError,
+    /// Same counter as the last frame.
+    CounterRepeat,
+    /// Counter advanced by more than the allowed delta.
+    CounterJump,
+    /// A value outside the DBC range.
+    OutOfRange,
+}
+
+/// Verdict on one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Accepted; its values are the message's current values.
+    Accepted,
+    /// Rejected for this reason; values unchanged, message invalid.
+    Rejected(Reject),
+    /// Not in the DBC.
+    Unknown,
+}
+
+/// Per-message counts.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct RxCounts {
+    /// Frames received with this ID.
+    pub received: u64,
+    /// Accepted.
+    pub accepted: u64,
+    /// Rejected: wrong DLC.
+    pub wrong_dlc: u64,
+    /// Rejected: CRC.
+    pub crc_error: u64,
+    /// Rejected: counter repeated.
+    pub counter_repeat: u64,
+    /// Rejected: counter jumped.
+    pub counter_jump: u64,
+    /// Rejected: value out of range.
+    pub out_of_range: u64,
+    /// Frames inferred lost from accepted counter gaps.
+    pub frames_lost: u64,
+    /// Arrived earlier than `early_fraction` × cycle after the previous one.
+    pub too_early: u64,
+    /// Valid → stale transitions.
+    pub timeouts: u64,
+}
+
+impl RxCounts {
+    /// All rejections.
+    pub fn rejected(&self) -> u64 {
+        self.wrong_dlc
+            + self.crc_error
+            + self.counter_repeat
+            + self.counter_jump
+            + self.out_of_range
+    }
+}
+
+/// Inter-arrival statistics (seconds).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Jitter {
+    /// Intervals seen.
+    pub n: u64,
+    /// Shortest.
+    pub min_s: f64,
+    /// Longest.
+    pub max_s: f64,
+    /// Mean.
+    pub mean_s: f64,
+    /// Standard deviation.
+    pub std_s: f64,
+    #[serde(skip)]
+    m2: f64,
+}
+
+impl Jitter {
+    fn add(&mut self, dt: f64) {
+        self.n += 1;
+        if self.n == 1 {
+            self.min_s = dt;
+            self.max_s = dt;
+        } else {
+            self.min_s = self.min_s.min(dt);
+            self.max_s = self.max_s.max(dt);
+        }
+        let d = dt - self.mean_s;
+        self.mean_s += d / self.n as f64;
+        self.m2 += d * (dt - self.mean_s);
+        self.std_s = if self.n > 1 {
+            (self.m2 / (self.n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+    }
+}
+
+#[derive(Debug, Clone)]
+struct MsgState {
+    last_rx_s: Option<f64>,
+    last_good_s: Option<f64>,
+    last_counter: Option<u8>,
+    streak: u32,
+    last_ok: bool,
+    stale_counted: bool,
+    values: Vec<f64>,
+    scratch: Vec<f64>,
+    counts: RxCounts,
+    jitter: Jitter,
+}
+
+/// The monitor of one receiving node.
+#[derive(Debug, Clone)]
+pub struct Monitor {
+    db: Database,
+    cfg: MonitorConfig,
+    states: Vec<MsgState>,
+    /// Frames with IDs not in the DBC.
+    pub unknown_ids: u64,
+    /// Unknown IDs counted as intrusions.
+    pub intrusions: u64,
+}
+
+impl Monitor {
+    /// A monitor over every message of the database.
+    pub fn new(db: &Database, cfg: MonitorConfig) -> Self {
+        let states = db
+            .messages
+            .iter()
+            .map(|m| MsgState {
+                last_rx_s: None,
+                last_good_s: None,
+                last_counter: None,
+                streak: 0,
+                last_ok: false,
+                stale_counted: true,
+                values: vec![f64::NAN; m.signals.len()],
+                scratch: vec![f64::NAN; m.signals.len()],
+                counts: RxCounts::default(),
+                jitter: Jitter::default(),
+            })
+            .collect();
+        Monitor {
+            db: db.clone(),
+            cfg,
+            states,
+            unknown_ids: 0,
+            intrusions: 0,
+        }
+    }
+
+    /// The database.
+    pub fn db(&self) -> &Database {
+        &self.db
+    }
+
+    /// Judges one received frame at time `t_s`.
+    pub fn on_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
+        let Some((mi, m)) = self.db.by_id(id, extended) else {
+            self.unknown_ids += 1;
+            if self.cfg.unknown_id_is_intrusion {
+                self.intrusions += 1;
+            }
+            return Verdict::Unknown;
+        };
+        let st = &mut self.states[mi];
+        st.counts.received += 1;
+        if let (Some(prev), Some(cycle)) = (st.last_rx_s, m.cycle_s) {
+            let dt = t_s - prev;
+            st.jitter.add(dt);
+            if dt < self.cfg.early_fraction * cycle {
+                st.counts.too_early += 1;
+            }
+        }
+        st.last_rx_s = Some(t_s);
+        let verdict = judge(m, &self.cfg, st, data);
+        match verdict {
+            Ok(()) => {
+                std::mem::swap(&mut st.values, &mut st.scratch);
+                st.counts.accepted += 1;
+                st.last_good_s = Some(t_s);
+                st.last_ok = true;
+                st.streak = st.streak.saturating_add(1);
+                if st.streak >= self.cfg.sync_frames {
+                    st.stale_counted = false;
+                }
+                Verdict::Accepted
+            }
+            Err(r) => {
+                let c = &mut st.counts;
+                match r {
+                    Reject::WrongDlc => c.wrong_dlc += 1,
+                    Reject::CrcError => c.crc_error += 1,
+                    Reject::CounterRepeat => c.counter_repeat += 1,
+                    Reject::CounterJump => c.counter_jump += 1,
+                    Reject::OutOfRange => c.out_of_range += 1,
+                }
+                st.last_ok = false;
+                st.streak = 0;
+                Verdict::Rejected(r)
+            }
+        }
+    }
+
+    /// Advances time: counts timeouts and drops the counter sync of stale messages.
+    pub fn poll(&mut self, t_s: f64) {
+        for (st, m) in self.states.iter_mut().zip(&self.db.messages) {
+            let (Some(timeout), Some(good)) = (m.timeout_s, st.last_good_s) else {
+                continue;
+            };
+            if t_s - good > timeout {
+                if !st.stale_counted {
+                    st.counts.timeouts += 1;
+                    st.stale_counted = true;
+                }
+                st.last_counter = None;
+                st.streak = 0;
+            }
+        }
+    }
+
+    /// Whether message `mi` is valid at `t_s` (see the module docs).
+    pub fn valid(&self, mi: usize, t_s: f64) -> bool {
+        let st = &self.states[mi];
+        let m = &self.db.messages[mi];
+        let fresh = match (st.last_good_s, m.timeout_s) {
+            (Some(g), Some(to)) => t_s - g <= to,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        fresh && st.last_ok && st.streak >= self.cfg.sync_frames
+    }
+
+    /// Values of the last accepted frame (NaN before any).
+    pub fn values(&self, mi: usize) -> &[f64] {
+        &self.states[mi].values
+    }
+
+    /// Age of the last accepted frame.
+    pub fn age_s(&self, mi: usize, t_s: f64) -> Option<f64> {
+        self.states[mi].last_good_s.map(|g| t_s - g)
+    }
+
+    /// Counts of message `mi`.
+    pub fn counts(&self, mi: usize) -> &RxCounts {
+        &self.states[mi].counts
+    }
+
+    /// Jitter of message `mi`.
+    pub fn jitter(&self, mi: usize) -> &Jitter {
+        &self.states[mi].jitter
+    }
+
+    /// Per-message report (names, counts, jitter) for JSON; allocates, call off the cycle.
+    pub fn report(&self) -> Vec<MessageReport> {
+        self.db
+            .messages
+            .iter()
+            .zip(&self.states)
+            .filter(|(_, st)| st.counts.received > 0)
+            .map(|(m, st)| MessageReport {
+                message: m.name.clone(),
+                id: m.id,
+                counts: st.counts,
+                rejected: st.counts.rejected(),
+                jitter: st.jitter,
+            })
+            .collect()
+    }
+}
+
+/// One message's line in a report.
+#[derive(Debug, Clone, Serialize)]
+pub struct MessageReport {
+    /// Name.
+    pub message: String,
+    /// ID.
+    pub id: u32,
+    /// Counts.
+    pub counts: RxCounts,
+    /// Sum of rejections.
+    pub rejected: u64,
+    /// Inter-arrival statistics.
+    pub jitter: Jitter,
+}
+
+fn judge(
+    m: &super::MessageDef,
+    cfg: &MonitorConfig,
+    st: &mut MsgState,
+    data: &[u8],
+) -> Result<(), Reject> {
+    if data.len() != m.size {
+        return Err(Reject::WrongDlc);
+    }
+    if !e2e::crc_ok(m, data) {
+        return Err(Reject::CrcError);
+    }
+    if let Some(ci) = m.counter {
+        let c = codec::extract_raw(&m.signals[ci], data, m.size) as u8;
+        if let Some(last) = st.last_counter {
+            let d = e2e::counter_delta(last, c);
+            if d == 0 {
+                return Err(Reject::CounterRepeat);
+            }
+            st.last_counter = Some(c);
+            if d > cfg.max_delta_counter {
+                return Err(Reject::CounterJump);
+            }
+            st.counts.frames_lost += u64::from(d - 1);
+        } else {
+            st.last_counter = Some(c);
+        }
+    }
+    if codec::decode(m, data, &mut st.scratch)
+        .out_of_range
+        .is_some()
+    {
+        return Err(Reject::OutOfRange);
+    }
+    Ok(())
+}

@@ -1,0 +1,368 @@
+//! `bsg-hil dbc check | decode | encode`: the DBC tools a user (and the cantools comparison
+//! tests) call. All I/O; the work is in `bsg_hil::dbc`.
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use bsg_hil::bus::Frame;
+use bsg_hil::dbc::{candump, codec, e2e, Database, E2eRole, MessageDef, Mux, ValueKind};
+use serde_json::{json, Map, Value};
+
+/// Bad input that is the user's to fix (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct UsageError(pub String);
+
+/// `dbc check`: loads each file, prints its table (or JSON), fails on the first bad one.
+pub fn check(files: &[PathBuf], as_json: bool) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    for f in files {
+        let db = Database::load(f)?;
+        if as_json {
+            writeln!(out, "{}", serde_json::to_string(&summary_json(&db))?)?;
+        } else {
+            print_table(&mut out, &db)?;
+        }
+    }
+    Ok(())
+}
+
+fn summary_json(db: &Database) -> Value {
+    let msgs: Vec<Value> = db
+        .messages
+        .iter()
+        .map(|m| {
+            json!({
+                "name": m.name, "id": m.id, "extended": m.extended, "dlc": m.size,
+                "transmitter": m.transmitter, "send_type": m.send_type,
+                "cycle_ms": m.cycle_s.map(|c| c * 1000.0), "timeout_ms": m.timeout_s.map(|c| c * 1000.0),
+                "e2e_data_id": m.e2e_data_id, "wire_bits_worst_case": m.wire_bits(),
+                "signals": m.signals.iter().map(|s| json!({
+                    "name": s.name, "start_bit": s.start_bit, "size": s.size,
+                    "byte_order": if s.little_endian { "little_endian" } else { "big_endian" },
+                    "kind": s.kind, "factor": s.factor, "offset": s.offset, "min": s.min, "max": s.max,
+                    "unit": s.unit, "mux": s.mux, "e2e": s.e2e,
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    json!({
+        "file": db.file, "messages": msgs,
+        "bus_load_500k": db.bus_load(500e3), "bus_load_1m": db.bus_load(1e6),
+    })
+}
+
+fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
+    let nsig: usize = db.messages.iter().map(|m| m.signals.len()).sum();
+    writeln!(
+        out,
+        "{}: {} messages, {} signals: usable",
+        db.file.display(),
+        db.messages.len(),
+        nsig
+    )?;
+    writeln!(
+        out,
+        "  {:<10} {:<20} {:>3} {:>9} {:>9}  {:<14} {:<8} tx",
+        "ID", "message", "DLC", "cycle", "timeout", "send type", "E2E ID"
+    )?;
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |c| format!("{} ms", c * 1000.0));
+    for m in &db.messages {
+        let id = if m.extended {
+            format!("{:08X}x", m.id)
+        } else {
+            format!("{:03X}", m.id)
+        };
+        writeln!(
+            out,
+            "  {:<10} {:<20} {:>3} {:>9} {:>9}  {:<14} {:<8} {}",
+            id,
+            m.name,
+            m.size,
+            ms(m.cycle_s),
+            ms(m.timeout_s),
+            m.send_type.as_deref().unwrap_or("-"),
+            m.e2e_data_id.map_or("-".into(), |d| format!("{d:#06x}")),
+            m.transmitter.as_deref().unwrap_or("-")
+        )?;
+        for s in &m.signals {
+            let kind = match s.kind {
+                ValueKind::Unsigned => "+",
+                ValueKind::Signed => "-",
+                ValueKind::Float32 => "f32",
+                ValueKind::Float64 => "f64",
+            };
+            let role = match (s.e2e, s.mux) {
+                (E2eRole::Counter, _) => " [E2E counter]".to_string(),
+                (E2eRole::Crc, _) => " [E2E CRC-8]".to_string(),
+                (_, Mux::Switch) => " [multiplexor]".to_string(),
+                (_, Mux::When(v)) => format!(" [mux = {v}]"),
+                _ => String::new(),
+            };
+            writeln!(
+                out,
+                "      {:<18} {}|{}@{}{} ({},{}) [{}|{}] \"{}\"{}",
+                s.name,
+                s.start_bit,
+                s.size,
+                if s.little_endian { 1 } else { 0 },
+                kind,
+                s.factor,
+                s.offset,
+                s.min,
+                s.max,
+                s.unit,
+                role
+            )?;
+        }
+    }
+    writeln!(
+        out,
+        "  bus load of the cyclic messages (worst-case bit stuffing): {:.1} % at 500 kbit/s, {:.1} % at 1 Mbit/s",
+        100.0 * db.bus_load(500e3),
+        100.0 * db.bus_load(1e6)
+    )
+}
+
+/// Decodes one frame to a JSON object.
+pub fn decode_json(db: &Database, f: &Frame, t_s: Option<f64>) -> Value {
+    let mut o = Map::new();
+    if let Some(t) = t_s {
+        o.insert("t".into(), json!(t));
+    }
+    o.insert("id".into(), json!(f.id));
+    if f.extended {
+        o.insert("extended".into(), json!(true));
+    }
+    let Some((_, m)) = db.by_id(f.id, f.extended) else {
+        o.insert("error".into(), json!("ID not in the DBC"));
+        return Value::Object(o);
+    };
+    o.insert("message".into(), json!(m.name));
+    if f.len as usize != m.size {
+        o.insert(
+            "error".into(),
+            json!(format!("DLC {} but the DBC says {}", f.len, m.size)),
+        );
+        return Value::Object(o);
+    }
+    let mut vals = vec![0.0; m.signals.len()];
+    let d = codec::decode(m, f.payload(), &mut vals);
+    let mut sigs = Map::new();
+    let mut labels = Map::new();
+    for (s, v) in m.signals.iter().zip(&vals) {
+        if v.is_nan() && matches!(s.mux, Mux::When(_)) {
+            continue;
+        }
+        sigs.insert(s.name.clone(), json!(v));
+        if !s.values.is_empty() {
+            let raw = codec::raw_as_i64(s, codec::extract_raw(s, f.payload(), m.size));
+            if let Some(l) = s.label(raw) {
+                labels.insert(s.name.clone(), json!(l));
+            }
+        }
+    }
+    o.insert("signals".into(), Value::Object(sigs));
+    if !labels.is_empty() {
+        o.insert("labels".into(), Value::Object(labels));
+    }
+    if m.e2e_data_id.is_some() {
+        o.insert("e2e_crc_ok".into(), json!(e2e::crc_ok(m, f.payload())));
+    }
+    if let Some(i) = d.out_of_range {
+        o.insert("out_of_range".into(), json!(m.signals[i].name));
+    }
+    Value::Object(o)
+}
+
+/// `dbc decode`: frames from arguments, else candump lines from stdin, to JSON lines.
+pub fn decode(dbc: &Path, frames: &[String]) -> anyhow::Result<()> {
+    let db = Database::load(dbc)?;
+    let mut out = std::io::stdout().lock();
+    let mut emit = |line: &str, n: usize| -> anyhow::Result<()> {
+        match candump::parse_line(line) {
+            Ok(Some(l)) => writeln!(out, "{}", decode_json(&db, &l.frame, l.t_s))?,
+            Ok(None) => {}
+            Err(e) => return Err(UsageError(format!("input line {n}: {e}")).into()),
+        }
+        Ok(())
+    };
+    if frames.is_empty() {
+        for (n, line) in std::io::stdin().lock().lines().enumerate() {
+            emit(&line.context("reading stdin")?, n + 1)?;
+        }
+    } else {
+        for (n, f) in frames.iter().enumerate() {
+            emit(f, n + 1)?;
+        }
+    }
+    Ok(())
+}
+
+/// Parses `SIGNAL=VALUE` (a number, or a value-table label).
+fn signal_value(m: &MessageDef, arg: &str) -> Result<(usize, f64), UsageError> {
+    let (name, v) = arg
+        .split_once('=')
+        .ok_or_else(|| UsageError(format!("`{arg}`: expected SIGNAL=VALUE")))?;
+    let i = m
+        .signal_index(name)
+        .ok_or_else(|| UsageError(format!("message {} has no signal `{name}`", m.name)))?;
+    let s = &m.signals[i];
+    let value = match v.parse::<f64>() {
+        Ok(x) => x,
+        Err(_) => {
+            let raw = s
+                .values
+                .iter()
+                .find(|(_, l)| l == v)
+                .map(|(r, _)| *r)
+                .ok_or_else(|| {
+                    UsageError(format!(
+                        "{}.{name}: `{v}` is neither a number nor a label of its value table",
+                        m.name
+                    ))
+                })?;
+            raw as f64 * s.factor + s.offset
+        }
+    };
+    Ok((i, value))
+}
+
+/// `dbc encode`: one frame in candump format. Unnamed signals are 0; the E2E counter is the given
+/// value (or 0) and the CRC is computed, unless `raw` (then every value is taken as given).
+pub fn encode(dbc: &Path, message: &str, assignments: &[String], raw: bool) -> anyhow::Result<()> {
+    let db = Database::load(dbc)?;
+    let (_, m) = db
+        .by_name(message)
+        .ok_or_else(|| UsageError(format!("no message `{message}` in {}", dbc.display())))?;
+    let mut vals = vec![0.0; m.signals.len()];
+    for a in assignments {
+        let (i, v) = signal_value(m, a)?;
+        vals[i] = v;
+    }
+    let mut data = [0u8; 64];
+    codec::encode(m, &vals, &mut data).map_err(|e| UsageError(describe(m, e)))?;
+    if !raw && m.e2e_data_id.is_some() {
+        let counter = m.counter.map_or(0, |i| vals[i] as u8);
+        e2e::protect(m, &mut data, counter);
+    }
+    let f = Frame::new(m.id, m.extended, &data[..m.size]);
+    println!("{}", candump::format_frame(&f));
+    Ok(())
+}
+
+fn describe(m: &MessageDef, e: codec::EncodeError) -> String {
+    let name = |i: usize| format!("{}.{}", m.name, m.signals[i].name);
+    match e {
+        codec::EncodeError::NotFinite(i) => format!("{}: value is not finite", name(i)),
+        codec::EncodeError::OutOfRange {
+            signal,
+            value,
+            min,
+            max,
+        } => {
+            format!(
+                "{}: {value} is outside the DBC range [{min}, {max}]",
+                name(signal)
+            )
+        }
+        codec::EncodeError::DoesNotFit { signal, value } => {
+            format!(
+                "{}: {value} does not fit in {} bits",
+                name(signal),
+                m.signals[signal].size
+            )
+        }
+        codec::EncodeError::Buffer => "internal: buffer too short".into(),
+    }
+}
+
+/// `dbc bench`: per-frame cost of encode (with E2E) + monitor (checks and decode) for the bench's
+/// torque-loop messages, against the cost of one 1 ms plant I/O cycle in the same run.
+pub fn bench(dbc: &Path, frames: u64) -> anyhow::Result<()> {
+    use bsg_hil::dbc::monitor::{Monitor, MonitorConfig, Verdict};
+    use bsg_hil::dbc::tx::TxScheduler;
+    use std::time::Instant;
+    let db = Database::load(dbc)?;
+    let names: Vec<&str> = db
+        .messages
+        .iter()
+        .filter(|m| m.cycle_s.is_some())
+        .map(|m| m.name.as_str())
+        .collect();
+    if names.is_empty() {
+        return Err(
+            UsageError(format!("{}: no cyclic message to benchmark", dbc.display())).into(),
+        );
+    }
+    let mut tx = TxScheduler::new(&db, &names, 0.0).map_err(UsageError)?;
+    let mut mon = Monitor::new(&db, MonitorConfig::default());
+    let idx: Vec<usize> = names
+        .iter()
+        .filter_map(|n| db.by_name(n).map(|x| x.0))
+        .collect();
+    let values: Vec<Vec<f64>> = idx
+        .iter()
+        .map(|&i| {
+            db.messages[i]
+                .signals
+                .iter()
+                .map(|s| {
+                    if s.has_range() {
+                        (s.min + s.max) / 2.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let mut f = Frame::new(0, false, &[]);
+    let mut accepted = 0u64;
+    let start = Instant::now();
+    for k in 0..frames {
+        let j = (k % idx.len() as u64) as usize;
+        let mi = idx[j];
+        if tx.build(mi, &values[j], &mut f).is_err() {
+            continue;
+        }
+        let t = k as f64 * 1e-3;
+        if mon.on_frame(t, f.id, f.extended, f.payload()) == Verdict::Accepted {
+            accepted += 1;
+        }
+    }
+    let per_frame_ns = start.elapsed().as_secs_f64() * 1e9 / frames as f64;
+    // Reference in the same run: one 1 ms I/O cycle of the engine-start plant (20 substeps).
+    let s = bsg_hil::config::Scenario::load(Path::new("config/engine-start.toml"), &[]);
+    let plant_ns = s.ok().map(|s| {
+        let mut p = bsg_hil::plant::Plant::new(&s);
+        let inp = bsg_hil::plant::PlantInputs {
+            torque_request_nm: 20.0,
+            inverter_enable: true,
+            fuel_enable: true,
+        };
+        let n = 2000;
+        let t0 = Instant::now();
+        for _ in 0..n {
+            std::hint::black_box(p.step(&inp, 1e-3));
+        }
+        t0.elapsed().as_secs_f64() * 1e9 / n as f64
+    });
+    println!(
+        "dbc bench {}: {} frames of {} messages, {} accepted; encode + E2E + monitor + decode {:.0} ns per frame",
+        dbc.display(),
+        frames,
+        idx.len(),
+        accepted,
+        per_frame_ns
+    );
+    if let Some(p) = plant_ns {
+        println!(
+            "reference, same run: one 1 ms plant I/O cycle (config/engine-start.toml) {:.0} ns; a frame costs {:.1} % of it",
+            p,
+            100.0 * per_frame_ns / p
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,422 @@
+//! The DBC contract in Rust: the codec against hand-computed bit layouts, E2E, the receive
+//! monitor on scripted frame streams with time passed in, hostile DBC files, and random input.
+
+use std::path::Path;
+
+use bsg_hil::bus::Frame;
+use bsg_hil::dbc::monitor::{Monitor, MonitorConfig, Reject, Verdict};
+use bsg_hil::dbc::tx::TxScheduler;
+use bsg_hil::dbc::{codec, e2e, Database, DbcError};
+
+fn bench_db() -> Database {
+    Database::load(Path::new("dbc/bsg_p0.dbc")).expect("bench DBC loads")
+}
+
+fn foreign_db() -> Database {
+    Database::load(Path::new("tests/dbc/foreign_mixed.dbc")).expect("foreign DBC loads")
+}
+
+#[test]
+fn bench_dbc_timing_and_e2e_come_from_attributes() {
+    let db = bench_db();
+    let (_, m) = db.by_name("ECU_TorqueReq").unwrap();
+    assert_eq!(
+        (m.id, m.size, m.cycle_s, m.timeout_s),
+        (0x100, 4, Some(0.001), Some(0.005))
+    );
+    assert_eq!(m.e2e_data_id, Some(0x1100));
+    assert_eq!(m.signals[m.counter.unwrap()].name, "Counter");
+    assert_eq!(m.signals[m.crc.unwrap()].name, "CRC");
+    // Non-cyclic send type: no cycle even though the default send type is cyclic.
+    let (_, c) = db.by_name("BENCH_Control").unwrap();
+    assert_eq!(
+        (c.cycle_s, c.send_type.as_deref()),
+        (None, Some("Spontaneous"))
+    );
+    // Bus load: worst-case stuffed frames, 95 bits (DLC 4) and 135 bits (DLC 8).
+    let expect = (95.0 + 135.0) / 1e-3 + (95.0 + 135.0 + 135.0) / 10e-3 + (135.0 + 95.0) / 20e-3;
+    assert!((db.bus_load(1e6) - expect / 1e6).abs() < 1e-12);
+}
+
+#[test]
+fn intel_and_motorola_layouts_match_hand_computed_bytes() {
+    let db = foreign_db();
+    let (_, m) = db.by_name("Motorola_Mixed").unwrap();
+    let mut data = [0u8; 8];
+    // SpeedBE 7|16@0+: MSB in byte 0 bit 7, LSB in byte 1 bit 0: raw 0x1234 → 12 34.
+    let s = &m.signals[m.signal_index("SpeedBE").unwrap()];
+    codec::insert_raw(s, 0x1234, &mut data, 8);
+    assert_eq!(&data[..2], &[0x12, 0x34]);
+    // OddBE 28|13@0-: byte 3 bits 4..0 are the top 5 bits, byte 4 the low 8: raw 0x1ABC.
+    let o = &m.signals[m.signal_index("OddBE").unwrap()];
+    codec::insert_raw(o, 0x1ABC, &mut data, 8);
+    assert_eq!(data[3] & 0x1F, 0x1A);
+    assert_eq!(data[4], 0xBC);
+    assert_eq!(codec::extract_raw(o, &data, 8), 0x1ABC);
+    // Signed: 0x1ABC in 13 bits is negative: 0x1ABC − 0x2000.
+    assert_eq!(codec::raw_to_physical(o, 0x1ABC), (0x1ABC - 0x2000) as f64);
+    // LowLE 48|12@1- (0.25, 10): raw 0xFFF = −1 → 9.75; bytes 6 = FF, 7 low nibble = F.
+    let l = &m.signals[m.signal_index("LowLE").unwrap()];
+    codec::insert_raw(l, 0xFFF, &mut data, 8);
+    assert_eq!((data[6], data[7] & 0x0F), (0xFF, 0x0F));
+    assert_eq!(
+        codec::raw_to_physical(l, codec::extract_raw(l, &data, 8)),
+        9.75
+    );
+    // A 64-bit big-endian signal is the payload read as one big-endian word.
+    let (_, w) = db.by_name("Full64BE").unwrap();
+    let d = [1, 2, 3, 4, 5, 6, 7, 8];
+    assert_eq!(
+        codec::extract_raw(&w.signals[0], &d, 8),
+        0x0102_0304_0506_0708
+    );
+}
+
+#[test]
+fn encode_decode_round_trip_and_refuse_out_of_range() {
+    let db = foreign_db();
+    let (_, m) = db.by_name("Extended_Floats").unwrap();
+    let mut data = [0u8; 64];
+    codec::encode(m, &[-12.5, 100.5], &mut data).unwrap();
+    let mut out = [0.0; 2];
+    codec::decode(m, &data, &mut out);
+    assert_eq!(out, [-12.5, 100.5]);
+    let (_, mx) = db.by_name("Muxed").unwrap();
+    // Page 1 selects P1_*; P0_* are not written and decode as absent (NaN).
+    let vals = [1.0, 0.0, 0.0, -40.0, 1013.25, 7.0];
+    codec::encode(mx, &vals, &mut data).unwrap();
+    let mut out = [0.0; 6];
+    codec::decode(mx, &data, &mut out);
+    assert!(out[1].is_nan() && out[2].is_nan());
+    assert_eq!((out[0], out[3], out[5]), (1.0, -40.0, 7.0));
+    assert!((out[4] - 1013.25).abs() < 0.005);
+    // Out of range and non-finite are errors, never a wrap.
+    let bench = bench_db();
+    let (_, t) = bench.by_name("ECU_TorqueReq").unwrap();
+    let ti = t.signal_index("TorqueReq").unwrap();
+    let mut v = vec![0.0; t.signals.len()];
+    v[ti] = 150.0;
+    assert!(matches!(
+        codec::encode(t, &v, &mut data),
+        Err(codec::EncodeError::OutOfRange { .. })
+    ));
+    v[ti] = f64::NAN;
+    assert!(matches!(
+        codec::encode(t, &v, &mut data),
+        Err(codec::EncodeError::NotFinite(_))
+    ));
+    v[ti] = -99.99;
+    codec::encode(t, &v, &mut data).unwrap();
+    let mut out = vec![0.0; t.signals.len()];
+    codec::decode(t, &data, &mut out);
+    assert!((out[ti] + 99.99).abs() < 0.005);
+}
+
+/// A stream of INV_Status frames, one per ms, with a few scripted faults.
+struct Stream {
+    sched: TxScheduler,
+    db: Database,
+    mi: usize,
+}
+
+impl Stream {
+    fn new() -> Self {
+        let db = bench_db();
+        let (mi, _) = db.by_name("INV_Status").unwrap();
+        Stream {
+            sched: TxScheduler::new(&db, &["INV_Status"], 0.0).unwrap(),
+            db,
+            mi,
+        }
+    }
+    fn frame(&mut self, speed_rpm: f64) -> Frame {
+        let m = &self.db.messages[self.mi];
+        let mut v = vec![0.0; m.signals.len()];
+        v[m.signal_index("BsgSpeed").unwrap()] = speed_rpm;
+        let mut f = Frame::new(0, false, &[]);
+        self.sched.build(self.mi, &v, &mut f).unwrap();
+        f
+    }
+}
+
+#[test]
+fn monitor_counts_exactly_the_injected_faults_and_debounces_validity() {
+    let mut s = Stream::new();
+    let mi = s.mi;
+    let mut mon = Monitor::new(&s.db, MonitorConfig::default());
+    let mut t = 0.0;
+    let feed = |mon: &mut Monitor, t: f64, f: &Frame| {
+        mon.poll(t);
+        mon.on_frame(t, f.id, f.extended, f.payload())
+    };
+    // Start-up: the first frame syncs, the second makes the message valid (sync_frames = 2).
+    let f = s.frame(100.0);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    assert!(!mon.valid(mi, t), "one frame is not enough");
+    for _ in 0..5 {
+        t += 1e-3;
+        let f = s.frame(100.0);
+        assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    }
+    assert!(mon.valid(mi, t));
+    // 1. One dropped frame: the next one is accepted, one frame counted lost, still valid.
+    t += 1e-3;
+    let _dropped = s.frame(100.0);
+    t += 1e-3;
+    let f = s.frame(100.0);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    assert!(mon.valid(mi, t));
+    // 2. A late frame (4 ms, inside the 5 ms timeout): accepted, no timeout.
+    t += 4e-3;
+    let f = s.frame(100.0);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    // 3. A repeated counter (the same frame again).
+    t += 1e-3;
+    assert_eq!(
+        feed(&mut mon, t, &f),
+        Verdict::Rejected(Reject::CounterRepeat)
+    );
+    assert!(!mon.valid(mi, t), "a rejected last frame makes it invalid");
+    // Regained after two good frames.
+    t += 1e-3;
+    let f = s.frame(100.0);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    assert!(!mon.valid(mi, t));
+    t += 1e-3;
+    let f = s.frame(100.0);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    assert!(mon.valid(mi, t));
+    // 4. A bad CRC (one payload bit flipped).
+    t += 1e-3;
+    let mut f = s.frame(100.0);
+    f.data[3] ^= 0x10;
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Rejected(Reject::CrcError));
+    // The values of the bad frame were not taken.
+    let si = s.db.messages[mi].signal_index("BsgSpeed").unwrap();
+    assert_eq!(mon.values(mi)[si], 100.0);
+    // 5. A wrong DLC.
+    t += 1e-3;
+    let f = s.frame(100.0);
+    let short = Frame::new(f.id, false, &f.payload()[..7]);
+    assert_eq!(
+        feed(&mut mon, t, &short),
+        Verdict::Rejected(Reject::WrongDlc)
+    );
+    // Good frames again; the counter skipped the CRC-broken frame and the DLC-broken one
+    // (neither advanced it), so the next is a delta of 3: a jump, then resync.
+    t += 1e-3;
+    let f = s.frame(100.0);
+    assert_eq!(
+        feed(&mut mon, t, &f),
+        Verdict::Rejected(Reject::CounterJump)
+    );
+    for _ in 0..2 {
+        t += 1e-3;
+        let f = s.frame(100.0);
+        assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    }
+    assert!(mon.valid(mi, t));
+    // 6. Out of range: a spoofed value outside [-30000, 30000] rpm (raw fits in 18 bits).
+    t += 1e-3;
+    let mut f = s.frame(100.0);
+    let m = &s.db.messages[mi];
+    codec::insert_raw(&m.signals[si], 125_000, &mut f.data, 8); // 125 000 × 0.25 = 31 250 rpm
+    let counter = codec::extract_raw(&m.signals[m.counter.unwrap()], &f.data, 8) as u8;
+    e2e::protect(m, &mut f.data, counter);
+    assert_eq!(feed(&mut mon, t, &f), Verdict::Rejected(Reject::OutOfRange));
+    // 7. Silence: the timeout (5 ms) is counted once.
+    for k in 1..=20 {
+        mon.poll(t + k as f64 * 1e-3);
+    }
+    t += 20e-3;
+    assert!(!mon.valid(mi, t));
+    let c = *mon.counts(mi);
+    assert_eq!(c.timeouts, 1);
+    assert_eq!(c.frames_lost, 1);
+    assert_eq!(
+        (
+            c.counter_repeat,
+            c.crc_error,
+            c.wrong_dlc,
+            c.counter_jump,
+            c.out_of_range
+        ),
+        (1, 1, 1, 1, 1)
+    );
+    assert_eq!(c.rejected(), 5);
+    // After a timeout the counter resyncs on the next frame: two frames to valid again.
+    for _ in 0..2 {
+        t += 1e-3;
+        let f = s.frame(50.0);
+        assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    }
+    assert!(mon.valid(mi, t));
+    assert_eq!(mon.values(mi)[si], 50.0);
+    // Unknown IDs are counted.
+    assert_eq!(mon.on_frame(t, 0x555, false, &[0; 8]), Verdict::Unknown);
+    assert_eq!(mon.unknown_ids, 1);
+}
+
+#[test]
+fn tx_schedule_keeps_absolute_deadlines_and_fills_e2e() {
+    let db = bench_db();
+    let mut tx = TxScheduler::new(&db, &["ECU_TorqueReq", "ECU_EngineCmd"], 0.0).unwrap();
+    let (ti, tm) = db.by_name("ECU_TorqueReq").unwrap();
+    let mut count = [0usize; 2];
+    let mut counters = Vec::new();
+    // 100 ms in 0.25 ms steps with a jittery caller.
+    for k in 0..400 {
+        let t = k as f64 * 0.25e-3 + if k % 7 == 0 { 0.1e-3 } else { 0.0 };
+        while let Some(mi) = tx.due(t, 1e-9) {
+            let mut f = Frame::new(0, false, &[]);
+            tx.build(mi, &vec![0.0; db.messages[mi].signals.len()], &mut f)
+                .unwrap();
+            assert!(e2e::crc_ok(&db.messages[mi], f.payload()));
+            if mi == ti {
+                count[0] += 1;
+                counters.push(codec::extract_raw(
+                    &tm.signals[tm.counter.unwrap()],
+                    f.payload(),
+                    4,
+                ));
+            } else {
+                count[1] += 1;
+            }
+        }
+    }
+    assert_eq!(
+        count,
+        [100, 10],
+        "1 ms and 10 ms over 100 ms, no drift, no bursts"
+    );
+    assert!(
+        counters.windows(2).all(|w| (w[0] + 1) % 16 == w[1]),
+        "counter 0..15 wrapping"
+    );
+    assert!(tx.report().iter().all(|r| r.skipped == 0));
+}
+
+fn load_text(text: &[u8]) -> Result<Database, DbcError> {
+    Database::from_bytes(Path::new("test.dbc"), text)
+}
+
+fn expect_invalid(text: &str, needle: &str) {
+    match load_text(text.as_bytes()) {
+        Err(e) => assert!(e.to_string().contains(needle), "{needle:?} not in: {e}"),
+        Ok(_) => panic!("accepted: {text}"),
+    }
+}
+
+#[test]
+fn hostile_dbc_files_are_errors_with_lines() {
+    let head = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\n";
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 2 A\n SG_ S : 12|8@1+ (1,0) [0|0] \"\" A\n"),
+        "test.dbc:6: signal M.S: bits 12|8 do not fit",
+    );
+    expect_invalid(&format!("{head}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ T : 4|8@1+ (1,0) [0|0] \"\" A\n"), "overlaps");
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ S : 0|65@1+ (1,0) [0|0] \"\" A\n"),
+        "size 65",
+    );
+    expect_invalid(&format!("{head}BO_ 1 M: 200 A\n"), "exceeds 64");
+    expect_invalid(&format!("{head}BO_ 4000 M: 8 A\n"), "exceeds 11 bits");
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (0,0) [0|0] \"\" A\n"),
+        "factor 0",
+    );
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\nBO_ 1 N: 8 A\n"),
+        "defined twice",
+    );
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (1,0) [5|1] \"\" A\n"),
+        "range",
+    );
+    // Motorola signal running off the start of the frame.
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 2 A\n SG_ S : 15|24@0+ (1,0) [0|0] \"\" A\n"),
+        "do not fit",
+    );
+    // Truncated mid-statement: a syntax error with a line.
+    let full = std::fs::read_to_string("dbc/bsg_p0.dbc").unwrap();
+    let cut = &full[..full.find("SG_ TorqueReq").unwrap() + 10];
+    match load_text(cut.as_bytes()) {
+        Err(DbcError::Syntax { line, .. }) => assert!(line > 0),
+        other => panic!("{other:?}"),
+    }
+    // Binary garbage.
+    assert!(load_text(&[0x00, 0xFF, 0x13, 0x37, 0x00]).is_err());
+    assert!(load_text(b"\xDE\xAD\xBE\xEF BO_ BO_ SG_ :::").is_err());
+}
+
+/// xorshift64*: deterministic randomness without a dependency.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+#[test]
+fn random_bytes_and_mutated_files_never_panic_the_loader() {
+    let mut rng = Rng(0x5EED_1234_ABCD_0001);
+    let base = std::fs::read("dbc/bsg_p0.dbc").unwrap();
+    for i in 0..300 {
+        let bytes: Vec<u8> = match i % 3 {
+            0 => (0..rng.below(400)).map(|_| rng.next() as u8).collect(),
+            1 => base[..rng.below(base.len())].to_vec(),
+            _ => {
+                let mut b = base.clone();
+                for _ in 0..1 + rng.below(8) {
+                    let k = rng.below(b.len());
+                    b[k] = b"0123456789|@+-:;\"() BOSG_x\n"[rng.below(27)];
+                }
+                b
+            }
+        };
+        // Must return, Ok or Err; a panic fails the test.
+        let _ = load_text(&bytes);
+    }
+}
+
+#[test]
+fn random_frames_never_panic_the_decoder_or_monitor() {
+    let mut rng = Rng(0xC0FF_EE00_1234_5678);
+    for db in [bench_db(), foreign_db()] {
+        let mut mon = Monitor::new(&db, MonitorConfig::default());
+        let mut out = vec![0.0; 64];
+        for k in 0..20_000 {
+            let m = &db.messages[rng.below(db.messages.len())];
+            let len = if rng.below(4) == 0 {
+                rng.below(9)
+            } else {
+                m.size
+            };
+            let payload: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
+            let id = if rng.below(10) == 0 {
+                rng.next() as u32 & 0x7FF
+            } else {
+                m.id
+            };
+            let v = mon.on_frame(k as f64 * 1e-4, id, m.extended, &payload);
+            if len == m.size {
+                codec::decode(m, &payload, &mut out);
+            }
+            // A random payload passes the CRC about 1 time in 256; never more than that by much.
+            let _ = v;
+            mon.poll(k as f64 * 1e-4);
+        }
+        let rejected: u64 = (0..db.messages.len())
+            .map(|i| mon.counts(i).rejected())
+            .sum();
+        let received: u64 = (0..db.messages.len()).map(|i| mon.counts(i).received).sum();
+        assert!(received > 0 && rejected > 0);
+    }
+}
