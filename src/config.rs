@@ -73,6 +73,125 @@ pub struct Scenario {
     pub engine: EngineConfig,
     /// The ECU under test.
     pub ecu: EcuConfig,
+    /// How plant and ECU exchange data (frames over a DBC, or directly).
+    #[serde(default)]
+    pub bus: BusConfig,
+}
+
+/// How the offline simulator connects plant and ECU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LinkKind {
+    /// Values passed directly with `ecu.loop_delay_s` of delay (the paper's fast loop, no bus).
+    #[default]
+    Direct,
+    /// Real frames encoded with the DBC, over an in-process bus, at the DBC's cycle times.
+    Dbc,
+}
+
+/// `[bus]`
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// `direct` or `dbc`.
+    #[serde(default)]
+    pub link: LinkKind,
+    /// DBC file, relative to the scenario file given on the command line.
+    #[serde(default = "default_dbc")]
+    pub dbc: PathBuf,
+    /// The plant's I/O cycle (it reads requests and sends status every cycle).
+    #[serde(default = "default_plant_cycle")]
+    pub plant_cycle_s: f64,
+    /// Extra transport latency of the in-process bus.
+    #[serde(default)]
+    pub latency_s: f64,
+    /// Receive-monitor settings.
+    #[serde(default)]
+    pub monitor: crate::dbc::monitor::MonitorConfig,
+    /// Which DBC signal plays which role.
+    #[serde(default)]
+    pub roles: Roles,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        BusConfig {
+            link: LinkKind::Direct,
+            dbc: default_dbc(),
+            plant_cycle_s: default_plant_cycle(),
+            latency_s: 0.0,
+            monitor: Default::default(),
+            roles: Roles::default(),
+        }
+    }
+}
+
+fn default_dbc() -> PathBuf {
+    PathBuf::from("../dbc/bsg_p0.dbc")
+}
+
+fn default_plant_cycle() -> f64 {
+    0.001
+}
+
+/// `[bus.roles]`: `Message.Signal` for each value the processes exchange. The defaults are the
+/// bench DBC's names; another DBC is attached by editing these.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Roles {
+    /// ECU → inverter: torque request (N m).
+    pub torque_request: String,
+    /// ECU → inverter: operating mode (0 off, 1 standby, 2 torque control, 3 fault reset).
+    pub inverter_mode: String,
+    /// ECU → inverter: enable (0/1).
+    pub inverter_enable: String,
+    /// Inverter → ECU: BSG speed (rpm).
+    pub bsg_speed: String,
+    /// Inverter → ECU: actual torque (N m).
+    pub bsg_torque: String,
+    /// Inverter → ECU: state (0 init, 1 disabled, 2 ready, 3 torque control, 4 fault).
+    pub inverter_state: String,
+    /// Inverter → ECU: fault bits.
+    pub inverter_faults: String,
+    /// Inverter → ECU: available torque magnitude (N m).
+    pub torque_available: String,
+    /// Inverter → ECU: DC-link voltage (V).
+    pub dc_voltage: String,
+    /// Inverter → ECU: DC-link current (A).
+    pub dc_current: String,
+    /// ECU → engine: fuel enable (0/1).
+    pub fuel_enable: String,
+    /// ECU → engine: ignition enable (0/1).
+    pub ignition_enable: String,
+    /// Engine → ECU: crank speed (rpm).
+    pub crank_speed: String,
+    /// Engine → ECU: state (0 stopped, 1 cranking, 2 running, 3 stalled).
+    pub engine_state: String,
+    /// Engine → ECU: engine torque (N m).
+    pub engine_torque: String,
+}
+
+impl Default for Roles {
+    fn default() -> Self {
+        let r = |s: &str| s.to_string();
+        Roles {
+            torque_request: r("ECU_TorqueReq.TorqueReq"),
+            inverter_mode: r("ECU_TorqueReq.OpMode"),
+            inverter_enable: r("ECU_TorqueReq.Enable"),
+            bsg_speed: r("INV_Status.BsgSpeed"),
+            bsg_torque: r("INV_Status.ActTorque"),
+            inverter_state: r("INV_Status.InvState"),
+            inverter_faults: r("INV_Status.FaultBits"),
+            torque_available: r("INV_Status.TorqueAvail"),
+            dc_voltage: r("INV_Power.DcVoltage"),
+            dc_current: r("INV_Power.DcCurrent"),
+            fuel_enable: r("ECU_EngineCmd.FuelEnable"),
+            ignition_enable: r("ECU_EngineCmd.IgnitionEnable"),
+            crank_speed: r("ENG_Status.CrankSpeed"),
+            engine_state: r("ENG_Status.EngState"),
+            engine_torque: r("ENG_Status.EngTorque"),
+        }
+    }
 }
 
 /// `[scenario]`
@@ -274,7 +393,11 @@ impl Scenario {
         for ov in overrides {
             apply_override(&mut table, ov)?;
         }
-        Self::from_table(path, table)
+        let mut s = Self::from_table(path, table)?;
+        if s.bus.dbc.is_relative() {
+            s.bus.dbc = path.parent().unwrap_or(Path::new(".")).join(&s.bus.dbc);
+        }
+        Ok(s)
     }
 
     /// Deserializes and validates an already merged table (`file` is used in messages).
@@ -381,6 +504,25 @@ impl Scenario {
         );
         v.non_neg("ecu.start.release_s", c.start.release_s);
         v.pos("ecu.start.timeout_s", c.start.timeout_s);
+        v.pos("bus.plant_cycle_s", self.bus.plant_cycle_s);
+        v.non_neg("bus.latency_s", self.bus.latency_s);
+        v.range(
+            "bus.monitor.early_fraction",
+            self.bus.monitor.early_fraction,
+            0.0,
+            1.0,
+        );
+        v.min(
+            "bus.monitor.sync_frames",
+            self.bus.monitor.sync_frames as f64,
+            1.0,
+        );
+        v.range(
+            "bus.monitor.max_delta_counter",
+            self.bus.monitor.max_delta_counter as f64,
+            1.0,
+            14.0,
+        );
         v.result()?;
         // Relations between keys.
         let substep_s = 1.0 / self.sim.substep_hz;

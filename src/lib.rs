@@ -9,7 +9,9 @@
 //!   run to the figures the reference paper reports;
 //! - [`config`]: the scenario file (TOML), its includes, `--set` overrides and validation;
 //! - [`dbc`]: the DBC contract: loader, codec, E2E protection, receive monitor, transmit schedule;
-//! - [`bus`]: the bus trait and the in-process backend.
+//! - [`bus`]: the bus trait and the in-process backend;
+//! - [`node`]: plant and ECU as bus nodes (monitor, schedule, roles), shared by the offline
+//!   simulator and the real-time processes.
 //!
 //! The binary `bsg-hil` (src/main.rs) is the only place that does I/O for a user.
 
@@ -17,6 +19,7 @@ pub mod bus;
 pub mod config;
 pub mod dbc;
 pub mod ecu;
+pub mod node;
 pub mod plant;
 pub mod sim;
 

@@ -256,3 +256,22 @@ fn hostile_dbc_files_exit_2_with_file_and_line() {
         &["no/such.dbc", "cannot read"],
     );
 }
+
+#[test]
+fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
+    let cfg = "config/engine-start.toml";
+    fails_with_2(
+        &["sim", cfg, "--set", "bus.roles.torque_request=ECU_TorqueReq.Nope"],
+        &["bsg_p0.dbc", "torque_request", "no signal `Nope`"],
+    );
+    // The bench DBC carries ±100 N m; a 150 N m machine needs a wider signal.
+    fails_with_2(
+        &["sim", cfg, "--set", "inverter.max_torque_nm=150"],
+        &["torque_request", "cannot carry [-150, 150]"],
+    );
+    fails_with_2(
+        &["sim", cfg, "--set", "bus.roles.inverter_mode=BENCH_Control.Command"],
+        &["inverter_mode", "not cyclic"],
+    );
+    fails_with_2(&["sim", cfg, "--set", "bus.dbc=nowhere.dbc"], &["nowhere.dbc", "cannot read"]);
+}

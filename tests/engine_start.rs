@@ -64,3 +64,40 @@ fn fast_loop_active_damping_vibrates_at_least_three_times_less() {
     // The residual after release is reported for both.
     assert!(stiff.residual_vibration_nm.is_some() && ad.residual_vibration_nm.is_some());
 }
+
+#[test]
+fn dbc_link_runs_the_codec_and_matches_the_direct_link() {
+    // The same scenario with frames over the DBC and with values passed directly (same 1 ms
+    // delay): the bus must not change the physics beyond its quantisation.
+    let framed = run("config/engine-start.toml", TuningKind::ActiveDamping);
+    let s = Scenario::load(
+        Path::new("config/engine-start.toml"),
+        &["bus.link=direct".to_string()],
+    )
+    .unwrap();
+    let direct = sim::run(&s, TuningKind::ActiveDamping).unwrap().summary;
+    let bus = framed.bus.as_ref().expect("bus report");
+    assert_eq!(bus.frames_rejected, 0, "fault-free run");
+    assert_eq!(bus.frames_not_sent, 0);
+    // 0.8 s: 800 INV_Status at 1 ms received by the ECU; 800 ECU_TorqueReq sent, the last one
+    // still in flight when the run ends, so the plant received 799.
+    let rx = |r: &[bsg_hil::dbc::monitor::MessageReport], name: &str| {
+        r.iter()
+            .find(|m| m.message == name)
+            .map(|m| m.counts.received)
+            .unwrap_or(0)
+    };
+    assert_eq!(rx(&bus.ecu.rx, "INV_Status"), 800);
+    assert_eq!(rx(&bus.plant.rx, "ECU_TorqueReq"), 799);
+    assert!(framed.warnings.is_empty(), "{:?}", framed.warnings);
+    let close = |a: f64, b: f64| (a / b - 1.0).abs() < 0.05;
+    assert!(close(
+        framed.t_750rpm_s.unwrap(),
+        direct.t_750rpm_s.unwrap()
+    ));
+    assert!(close(
+        framed.start_vibration_nm.unwrap(),
+        direct.start_vibration_nm.unwrap()
+    ));
+    assert!(framed.idle_held && direct.idle_held);
+}

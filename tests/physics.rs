@@ -10,8 +10,11 @@ use bsg_hil::plant::{Plant, PlantInputs};
 use bsg_hil::sim;
 use nalgebra::DMatrix;
 
+/// The engine-start scenario with values passed directly (these tests are about the physics
+/// and the controller; the bus has its own tests).
 fn scenario(overrides: &[&str]) -> Scenario {
-    let ov: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let mut ov: Vec<String> = vec!["bus.link=direct".to_string()];
+    ov.extend(overrides.iter().map(|s| s.to_string()));
     Scenario::load(std::path::Path::new("config/engine-start.toml"), &ov).expect("config loads")
 }
 

@@ -10,7 +10,7 @@
 //! | state | entry | exit | commands |
 //! |---|---|---|---|
 //! | `standby` | power-up | t ≥ `ecu.start.begin_s` → `cranking` | torque 0, inverter off, fuel off |
-//! | `cranking` | start request | t ≥ `release_s` and engine running → `running`; t ≥ `timeout_s` → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on |
+//! | `cranking` | start request | t ≥ `release_s` and engine running → `running`; t ≥ `timeout_s` → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; torque 0 and controller held while the BSG speed feedback is invalid |
 //! | `running` | engine took over | — | speed control released: torque 0, inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | — | torque 0, inverter off, fuel off |
 
@@ -59,6 +59,9 @@ pub struct EcuInputs {
     pub crank_speed_rad_s: f64,
     /// The engine reports that it runs.
     pub engine_running: bool,
+    /// The BSG speed is from a valid, fresh inverter status. When false the ECU requests zero
+    /// torque and does not advance its speed controller.
+    pub feedback_valid: bool,
 }
 
 /// What the ECU sends.
@@ -166,6 +169,12 @@ impl Ecu {
             EcuState::Running => {
                 out.inverter_enable = true;
                 out.fuel_enable = true;
+            }
+            EcuState::Cranking if !inp.feedback_valid => {
+                // Never a torque from stale or rejected feedback: zero, controller held.
+                out.inverter_enable = true;
+                out.fuel_enable = true;
+                out.speed_ref_rad_s = self.ref_rad_s;
             }
             EcuState::Cranking => {
                 self.ref_rad_s = if self.ramp_rad_s2 > 0.0 {

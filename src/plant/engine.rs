@@ -75,6 +75,8 @@ pub struct Engine {
     gov_integral_nm: f64,
     indicated_nm: f64,
     gas_table_nm: Vec<f64>,
+    /// `(π/2) |sin θ|` on the same grid: the combustion torque shape.
+    shape_table: Vec<f64>,
     /// (step, e^{−step/τ}) of the last governor step.
     lag_cache: (f64, f64),
 }
@@ -112,14 +114,18 @@ impl Engine {
             gov_integral_nm: 0.0,
             indicated_nm: 0.0,
             gas_table_nm: Vec::new(),
+            shape_table: Vec::new(),
             lag_cache: (0.0, 1.0),
         };
+        let step = 4.0 * PI / GAS_TABLE_POINTS as f64;
+        e.shape_table = (0..=GAS_TABLE_POINTS)
+            .map(|k| (PI / 2.0) * (k as f64 * step).sin().abs())
+            .collect();
         // Tabulate once: the exact expression costs four powf per evaluation, and the
         // integrator evaluates it four times per substep.
         if !c.gas_torque {
             return e;
         }
-        let step = 4.0 * PI / GAS_TABLE_POINTS as f64;
         let table = (0..=GAS_TABLE_POINTS)
             .map(|k| e.gas_torque_exact_nm(k as f64 * step))
             .collect();
@@ -238,7 +244,9 @@ impl Engine {
         if self.indicated_nm == 0.0 {
             return 0.0;
         }
-        self.indicated_nm * (PI / 2.0) * theta_rad.sin().abs()
+        // Tabulated like the gas torque (interpolation error < 2e-7 of T_i at 0.05°).
+        let (k, f) = self.table_index(theta_rad);
+        self.indicated_nm * (self.shape_table[k] * (1.0 - f) + self.shape_table[k + 1] * f)
     }
 
     /// Friction torque (opposing motion) at crank speed ω.

@@ -1,10 +1,15 @@
 //! The offline simulator: plant and ECU in one thread, faster than real time.
 //!
 //! Time advances in integer ticks of the plant substep (`1/sim.substep_hz`), so scheduling is
-//! exact: the ECU samples every `ecu.cycle_s` (a whole number of substeps), its commands reach
-//! the plant `ecu.loop_delay_s` later (rounded to a substep), and the inverter reports its speed
-//! at its own period. The ECU sees only what a bus would carry: the inverter's reported BSG
-//! speed, the crank speed and the engine state.
+//! exact. Two links (`bus.link`):
+//! - `dbc`: the plant and ECU nodes ([`crate::node`]) exchange real frames encoded with the DBC
+//!   over an in-process bus at the DBC's cycle times: the exact codec, E2E and monitor code the
+//!   real-time processes run. Each plant I/O step (every `bus.plant_cycle_s`) receives the
+//!   requests, sends the status of that instant, and the physics then runs to the next step;
+//!   the ECU runs every `ecu.cycle_s`. A speed sampled at t thus drives torque from
+//!   t + plant cycle (+ `bus.latency_s`).
+//! - `direct`: values passed straight, the ECU's commands reaching the plant
+//!   `ecu.loop_delay_s` later: the paper's fast loop, which no CAN bus could carry.
 
 pub mod metrics;
 pub mod output;
@@ -15,11 +20,14 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::config::{Scenario, TuningKind};
+use crate::bus::InProcessLink;
+use crate::config::{LinkKind, Scenario, TuningKind};
 use crate::ecu::tuning::{Tuning, TuningError};
 use crate::ecu::{Ecu, EcuInputs, EcuState};
+use crate::node::ecu::EcuNode;
+use crate::node::plant::PlantNode;
 use crate::plant::engine::EngineState;
-use crate::plant::{Plant, PlantInputs};
+use crate::plant::{Plant, PlantInputs, PlantOutputs};
 
 /// A simulation that cannot run.
 #[derive(Debug, thiserror::Error)]
@@ -27,6 +35,15 @@ pub enum SimError {
     /// The tuning cannot be computed.
     #[error(transparent)]
     Tuning(#[from] TuningError),
+    /// The DBC cannot be used.
+    #[error(transparent)]
+    Dbc(#[from] crate::dbc::DbcError),
+    /// A role the DBC cannot serve.
+    #[error(transparent)]
+    Role(#[from] crate::node::RoleError),
+    /// A node could not be built.
+    #[error("{0}")]
+    Node(String),
     /// Periods that do not fit the substep grid.
     #[error("key `{key}`: {message}")]
     Timing {
@@ -35,6 +52,13 @@ pub enum SimError {
         /// Why.
         message: String,
     },
+}
+
+impl SimError {
+    /// Errors in what the user gave (config, DBC, roles), as opposed to failures of the run.
+    pub fn is_input_error(&self) -> bool {
+        !matches!(self, SimError::Node(_))
+    }
 }
 
 /// One row of trace.csv.
@@ -129,6 +153,9 @@ pub struct Summary {
     pub substep_hz: f64,
     /// Things a reader must know (unstable tuning, divergence, no start).
     pub warnings: Vec<String>,
+    /// Frames, rejections and timing of both nodes (DBC link only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bus: Option<BusReport>,
 }
 
 /// A finished run.
@@ -151,63 +178,33 @@ fn ticks(key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
     Ok(n as u64)
 }
 
-/// Runs a scenario with a tuning.
-pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
-    let h = 1.0 / s.sim.substep_hz;
-    let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
-    let delay_ticks = (s.ecu.loop_delay_s / h).round() as u64;
-    let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
-    let n_ticks = (s.scenario.duration_s / h).round() as u64;
+/// Collects trace rows and run events, the same for both links.
+struct Recorder {
+    mech: crate::plant::belt::TwoMass,
+    trace_every: u64,
+    trace: Vec<TraceRow>,
+    t_fire: Option<f64>,
+    diverged: bool,
+}
 
-    let mut plant = Plant::new(s);
-    let mech = *plant.mechanics();
-    let mut ecu = Ecu::new(s, kind)?;
-    let mut pending: VecDeque<(u64, PlantInputs, f64, EcuState, bool)> =
-        VecDeque::with_capacity((delay_ticks / ecu_every + 2) as usize);
-    let mut applied = PlantInputs::default();
-    let (mut speed_ref, mut ecu_state, mut saturated) = (0.0, EcuState::Standby, false);
-    let mut trace = Vec::with_capacity((n_ticks / trace_every + 1) as usize);
-    let mut po = plant.outputs();
-    let mut diverged = false;
-    let mut t_fire = None;
-
-    let wall = Instant::now();
-    for tick in 0..n_ticks {
-        if tick % ecu_every == 0 {
-            let inp = EcuInputs {
-                bsg_speed_rad_s: po.reported_bsg_speed_rad_s,
-                crank_speed_rad_s: po.omega_ice_rad_s,
-                engine_running: po.engine_state == Some(EngineState::Running),
-            };
-            let out = ecu.step(&inp, s.ecu.cycle_s);
-            let cmd = PlantInputs {
-                torque_request_nm: out.torque_request_nm,
-                inverter_enable: out.inverter_enable,
-                fuel_enable: out.fuel_enable,
-            };
-            pending.push_back((
-                tick + delay_ticks,
-                cmd,
-                out.speed_ref_rad_s,
-                out.state,
-                out.saturated,
-            ));
+impl Recorder {
+    /// Records after a substep; returns false when the run must stop (divergence).
+    fn after_step(
+        &mut self,
+        tick: u64,
+        po: &PlantOutputs,
+        applied: &PlantInputs,
+        ctl: (f64, EcuState, bool),
+    ) -> bool {
+        if self.t_fire.is_none() && po.engine_state == Some(EngineState::Running) {
+            self.t_fire = Some(po.t_s);
         }
-        while pending.front().is_some_and(|p| p.0 <= tick) {
-            if let Some(p) = pending.pop_front() {
-                (applied, speed_ref, ecu_state, saturated) = (p.1, p.2, p.3, p.4);
-            }
-        }
-        po = plant.step(&applied, h);
-        if t_fire.is_none() && po.engine_state == Some(EngineState::Running) {
-            t_fire = Some(po.t_s);
-        }
-        if (tick + 1) % trace_every == 0 {
-            trace.push(TraceRow {
+        if (tick + 1) % self.trace_every == 0 {
+            self.trace.push(TraceRow {
                 t_s: po.t_s,
                 omega_bsg_rad_s: po.omega_bsg_rad_s,
                 omega_ice_rad_s: po.omega_ice_rad_s,
-                speed_ref_rad_s: speed_ref,
+                speed_ref_rad_s: ctl.0,
                 torque_request_nm: if applied.inverter_enable {
                     applied.torque_request_nm
                 } else {
@@ -217,7 +214,7 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
                 belt_torque_nm: po.belt_torque_nm,
                 engine_torque_nm: po.engine_torque_nm,
                 bsg_friction_nm: po.bsg_friction_nm,
-                rigid_belt_torque_nm: mech.rigid_belt_torque_nm(
+                rigid_belt_torque_nm: self.mech.rigid_belt_torque_nm(
                     po.bsg_torque_nm,
                     po.bsg_friction_nm,
                     po.engine_torque_nm,
@@ -226,35 +223,180 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
                 twist_rad: po.twist_rad,
                 theta_crank_rad: po.theta_crank_rad,
                 torque_limit_nm: po.torque_limit_nm,
-                ecu_state: ecu_state.code(),
+                ecu_state: ctl.1.code(),
                 engine_state: po.engine_state.map_or(0, |e| e.code()),
                 bsg_stuck: po.bsg_stuck,
-                saturated,
+                saturated: ctl.2,
             });
         }
         let finite = po.omega_bsg_rad_s.is_finite() && po.omega_ice_rad_s.is_finite();
         if !finite || po.omega_bsg_rad_s.abs() > 1e4 || po.omega_ice_rad_s.abs() > 1e4 {
-            diverged = true;
-            break;
+            self.diverged = true;
+            return false;
         }
+        true
     }
-    let wall_s = wall.elapsed().as_secs_f64();
+}
+
+/// Reports of the two bus nodes of a run over the DBC link.
+#[derive(Debug, Clone, Serialize)]
+pub struct BusReport {
+    /// DBC file.
+    pub dbc: String,
+    /// Frames rejected by either node's monitor.
+    pub frames_rejected: u64,
+    /// Frames either node could not send.
+    pub frames_not_sent: u64,
+    /// The plant node.
+    pub plant: crate::node::plant::PlantNodeReport,
+    /// The ECU node.
+    pub ecu: crate::node::ecu::EcuNodeReport,
+}
+
+/// Runs a scenario with a tuning.
+pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
+    let h = 1.0 / s.sim.substep_hz;
+    let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
+    let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
+    let n_ticks = (s.scenario.duration_s / h).round() as u64;
+    let mut rec = Recorder {
+        mech: crate::plant::belt::TwoMass::from_scenario(s),
+        trace_every,
+        trace: Vec::with_capacity((n_ticks / trace_every + 1) as usize),
+        t_fire: None,
+        diverged: false,
+    };
+    // Set-up (DBC parsing, tables) is not part of the real-time factor: each branch times its loop.
+    let (tuning, release, po, loop_delay_s, bus, wall_s) = match s.bus.link {
+        LinkKind::Direct => {
+            let delay_ticks = (s.ecu.loop_delay_s / h).round() as u64;
+            let mut plant = Plant::new(s);
+            let mut ecu = Ecu::new(s, kind)?;
+            let mut pending: VecDeque<(u64, PlantInputs, (f64, EcuState, bool))> =
+                VecDeque::with_capacity((delay_ticks / ecu_every + 2) as usize);
+            let mut applied = PlantInputs::default();
+            let mut ctl = (0.0, EcuState::Standby, false);
+            let mut po = plant.outputs();
+            let wall = Instant::now();
+            for tick in 0..n_ticks {
+                if tick % ecu_every == 0 {
+                    let inp = EcuInputs {
+                        bsg_speed_rad_s: po.reported_bsg_speed_rad_s,
+                        crank_speed_rad_s: po.omega_ice_rad_s,
+                        engine_running: po.engine_state == Some(EngineState::Running),
+                        feedback_valid: true,
+                    };
+                    let out = ecu.step(&inp, s.ecu.cycle_s);
+                    let cmd = PlantInputs {
+                        torque_request_nm: out.torque_request_nm,
+                        inverter_enable: out.inverter_enable,
+                        fuel_enable: out.fuel_enable,
+                    };
+                    pending.push_back((
+                        tick + delay_ticks,
+                        cmd,
+                        (out.speed_ref_rad_s, out.state, out.saturated),
+                    ));
+                }
+                while pending.front().is_some_and(|p| p.0 <= tick) {
+                    if let Some(p) = pending.pop_front() {
+                        (applied, ctl) = (p.1, p.2);
+                    }
+                }
+                po = plant.step(&applied, h);
+                if !rec.after_step(tick, &po, &applied, ctl) {
+                    break;
+                }
+            }
+            let wall_s = wall.elapsed().as_secs_f64();
+            (
+                ecu.tuning().clone(),
+                ecu.release_time_s(),
+                po,
+                delay_ticks as f64 * h,
+                None,
+                wall_s,
+            )
+        }
+        LinkKind::Dbc => {
+            let db = crate::dbc::Database::load(&s.bus.dbc)?;
+            let roles = crate::node::Resolved::new(&db, s)?;
+            let plant_every = ticks("bus.plant_cycle_s", s.bus.plant_cycle_s, h)?;
+            let latency_ticks = (s.bus.latency_s / h).round() as u64;
+            let mut pnode = PlantNode::new(s, &db, roles, 0.0).map_err(SimError::Node)?;
+            let mut enode = EcuNode::new(s, &db, roles, kind, 0.0).map_err(SimError::Node)?;
+            let mut link = InProcessLink::new(1024, latency_ticks);
+            let mut ctl = (0.0, EcuState::Standby, false);
+            let mut po = pnode.plant.outputs();
+            let wall = Instant::now();
+            for tick in 0..n_ticks {
+                let t = tick as f64 * h;
+                link.set_now(tick);
+                if tick % plant_every == 0 {
+                    pnode.io(t, &mut link.end(0));
+                }
+                if tick % ecu_every == 0 {
+                    let out = enode.io(t, &mut link.end(1));
+                    ctl = (out.speed_ref_rad_s, out.state, out.saturated);
+                }
+                po = pnode.step(h);
+                if !rec.after_step(tick, &po, pnode.inputs(), ctl) {
+                    break;
+                }
+            }
+            let wall_s = wall.elapsed().as_secs_f64();
+            let (pr, er) = (pnode.report(), enode.report());
+            let rejected = pr.rx.iter().chain(&er.rx).map(|m| m.rejected).sum();
+            let not_sent = pr.stats.send_queue_full
+                + pr.stats.send_errors
+                + er.stats.send_queue_full
+                + er.stats.send_errors;
+            let bus = BusReport {
+                dbc: s.bus.dbc.display().to_string(),
+                frames_rejected: rejected,
+                frames_not_sent: not_sent,
+                plant: pr,
+                ecu: er,
+            };
+            // From a speed sample to the torque it causes: the plant reads the request one plant
+            // cycle later, plus the link latency.
+            let structural = (plant_every + latency_ticks) as f64 * h;
+            (
+                enode.ecu.tuning().clone(),
+                enode.ecu.release_time_s(),
+                po,
+                structural,
+                Some(bus),
+                wall_s,
+            )
+        }
+    };
     let simulated_s = po.t_s;
-    let summary = summarize(
+    let mut summary = summarize(
         s,
-        ecu.tuning().clone(),
-        &trace,
+        tuning,
+        &rec.trace,
         Timing {
-            t_fire,
-            release: ecu.release_time_s(),
-            diverged,
+            t_fire: rec.t_fire,
+            release,
+            diverged: rec.diverged,
             simulated_s,
             wall_s,
-            loop_delay_s: delay_ticks as f64 * h,
+            loop_delay_s,
             running_at_end: po.engine_state == Some(EngineState::Running),
         },
     );
-    Ok(SimRun { trace, summary })
+    if (loop_delay_s - s.ecu.loop_delay_s).abs() > 0.5 * h {
+        summary.warnings.push(format!(
+            "ecu.loop_delay_s = {} s (used for T_sigma) but the link gives {} s",
+            s.ecu.loop_delay_s, loop_delay_s
+        ));
+    }
+    summary.bus = bus;
+    Ok(SimRun {
+        trace: rec.trace,
+        summary,
+    })
 }
 
 struct Timing {
@@ -347,5 +489,6 @@ fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: Timing) -> Sum
         loop_delay_s: r.loop_delay_s,
         substep_hz: s.sim.substep_hz,
         warnings,
+        bus: None,
     }
 }

@@ -1,0 +1,187 @@
+//! The ECU as a bus node: receive and judge the inverter's and the engine's status, run the ECU
+//! with what is valid, send its requests at their DBC cycles.
+//!
+//! Feedback handling: the ECU gets `feedback_valid = false` whenever the inverter status message
+//! is not valid (timed out, or its last frame rejected); it then requests zero torque and does not
+//! advance its controller (see [`crate::ecu`]). It never computes a torque from stale or
+//! rejected feedback.
+
+use serde::Serialize;
+
+use super::{eng_state, op_mode, Resolved, Role};
+use crate::bus::{Bus, BusError, Frame};
+use crate::config::{Scenario, TuningKind};
+use crate::dbc::monitor::{MessageReport, Monitor};
+use crate::dbc::tx::{TxReport, TxScheduler};
+use crate::dbc::Database;
+use crate::ecu::{Ecu, EcuInputs, EcuOutputs};
+
+/// Counters of the ECU node.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct EcuNodeStats {
+    /// I/O steps.
+    pub io_steps: u64,
+    /// Steps with invalid inverter feedback.
+    pub feedback_invalid_steps: u64,
+    /// Frames sent.
+    pub frames_sent: u64,
+    /// Frames not sent: transmit queue full.
+    pub send_queue_full: u64,
+    /// Frames not sent: other errors.
+    pub send_errors: u64,
+    /// Receive errors.
+    pub recv_errors: u64,
+    /// Values clamped into a signal's range before encoding.
+    pub values_clamped: u64,
+}
+
+/// Report of the node for JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct EcuNodeReport {
+    /// Counters.
+    pub stats: EcuNodeStats,
+    /// Per received message.
+    pub rx: Vec<MessageReport>,
+    /// Unknown IDs seen.
+    pub unknown_ids: u64,
+    /// Per transmitted message.
+    pub tx: Vec<TxReport>,
+}
+
+/// The ECU node.
+pub struct EcuNode {
+    /// The controller.
+    pub ecu: Ecu,
+    db: Database,
+    roles: Resolved,
+    mon: Monitor,
+    tx: TxScheduler,
+    values: Vec<Vec<f64>>,
+    frame: Frame,
+    cycle_s: f64,
+    tol_s: f64,
+    last: Option<EcuOutputs>,
+    /// Counters.
+    pub stats: EcuNodeStats,
+}
+
+impl EcuNode {
+    /// Builds the node with a tuning.
+    pub fn new(
+        s: &Scenario,
+        db: &Database,
+        roles: Resolved,
+        kind: TuningKind,
+        t0_s: f64,
+    ) -> Result<Self, String> {
+        let tx_msgs = roles.ecu_tx();
+        let names: Vec<&str> = tx_msgs
+            .iter()
+            .map(|&i| db.messages[i].name.as_str())
+            .collect();
+        Ok(EcuNode {
+            ecu: Ecu::new(s, kind).map_err(|e| e.to_string())?,
+            values: db
+                .messages
+                .iter()
+                .map(|m| vec![0.0; m.signals.len()])
+                .collect(),
+            tx: TxScheduler::new(db, &names, t0_s)?,
+            mon: Monitor::new(db, s.bus.monitor),
+            db: db.clone(),
+            roles,
+            frame: Frame::new(0, false, &[]),
+            cycle_s: s.ecu.cycle_s,
+            tol_s: 0.25 / s.sim.substep_hz,
+            last: None,
+            stats: EcuNodeStats::default(),
+        })
+    }
+
+    fn value(&self, r: Role) -> f64 {
+        self.mon.values(r.msg)[r.sig]
+    }
+
+    /// One ECU cycle at `t_s`: receive, compute, send what is due.
+    pub fn io(&mut self, t_s: f64, bus: &mut impl Bus) -> EcuOutputs {
+        self.stats.io_steps += 1;
+        loop {
+            match bus.try_recv() {
+                Ok(Some(f)) => {
+                    self.mon.on_frame(t_s, f.id, f.extended, f.payload());
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.stats.recv_errors += 1;
+                    break;
+                }
+            }
+        }
+        self.mon.poll(t_s);
+        let r = self.roles;
+        let feedback_valid = self.mon.valid(r.bsg_speed.msg, t_s);
+        let engine_valid =
+            self.mon.valid(r.crank_speed.msg, t_s) && self.mon.valid(r.engine_state.msg, t_s);
+        if !feedback_valid {
+            self.stats.feedback_invalid_steps += 1;
+        }
+        let inp = EcuInputs {
+            bsg_speed_rad_s: crate::rpm_to_rad_s(self.value(r.bsg_speed)),
+            crank_speed_rad_s: crate::rpm_to_rad_s(self.value(r.crank_speed)),
+            engine_running: engine_valid && self.value(r.engine_state) == eng_state::RUNNING,
+            feedback_valid,
+        };
+        let out = self.ecu.step(&inp, self.cycle_s);
+        self.last = Some(out);
+        self.transmit(t_s, &out, bus);
+        out
+    }
+
+    fn transmit(&mut self, t_s: f64, out: &EcuOutputs, bus: &mut impl Bus) {
+        let r = self.roles;
+        let mode = if out.inverter_enable {
+            op_mode::TORQUE_CONTROL
+        } else {
+            op_mode::STANDBY
+        };
+        let fields: [(Role, f64); 5] = [
+            (r.torque_request, out.torque_request_nm),
+            (r.inverter_mode, mode),
+            (r.inverter_enable, f64::from(u8::from(out.inverter_enable))),
+            (r.fuel_enable, f64::from(u8::from(out.fuel_enable))),
+            (r.ignition_enable, f64::from(u8::from(out.fuel_enable))),
+        ];
+        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
+            for &(role, v) in &fields {
+                if role.msg == mi {
+                    let (v, clamped) = super::fit(&self.db, role, v);
+                    self.stats.values_clamped += u64::from(clamped);
+                    self.values[mi][role.sig] = v;
+                }
+            }
+            if self
+                .tx
+                .build(mi, &self.values[mi], &mut self.frame)
+                .is_err()
+            {
+                self.stats.send_errors += 1;
+                continue;
+            }
+            match bus.send(&self.frame) {
+                Ok(()) => self.stats.frames_sent += 1,
+                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
+                Err(_) => self.stats.send_errors += 1,
+            }
+        }
+    }
+
+    /// Report (allocates; off the cycle).
+    pub fn report(&self) -> EcuNodeReport {
+        EcuNodeReport {
+            stats: self.stats,
+            rx: self.mon.report(),
+            unknown_ids: self.mon.unknown_ids,
+            tx: self.tx.report(),
+        }
+    }
+}

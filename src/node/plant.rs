@@ -1,0 +1,240 @@
+//! The plant as a bus node: it plays the inverter and the engine ECU.
+//!
+//! Each I/O step at time t: take every received frame through the monitor, decide the plant's
+//! inputs from valid requests only, then send the status frames that are due (describing the
+//! state at t). The physics then advances with those inputs until the next I/O step.
+//!
+//! Inverter reaction (until the fault state machine of the safety issue): torque is applied only
+//! while the torque-request message is valid, its mode is TorqueControl and Enable is set;
+//! otherwise the request is zero. State reported: TorqueControl, Ready (valid requests, no
+//! torque enabled) or Disabled (no valid request); fault bit 0 = request timed out, bit 1 = last
+//! request frame rejected. The engine keeps its last valid fuel command.
+
+use serde::Serialize;
+
+use super::{eng_state, inv_state, op_mode, Resolved, Role};
+use crate::bus::{Bus, BusError, Frame};
+use crate::config::Scenario;
+use crate::dbc::monitor::{MessageReport, Monitor};
+use crate::dbc::tx::{TxReport, TxScheduler};
+use crate::dbc::Database;
+use crate::plant::engine::EngineState;
+use crate::plant::{Plant, PlantInputs, PlantOutputs};
+
+/// Nominal DC-link voltage and inverter efficiency for the DC-side signals (a battery model
+/// with state of charge is the launch issue's).
+const DC_NOMINAL_V: f64 = 48.0;
+const DC_RESISTANCE_OHM: f64 = 0.02;
+const INVERTER_EFFICIENCY: f64 = 0.9;
+
+/// Counters of the plant node.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct PlantNodeStats {
+    /// I/O steps.
+    pub io_steps: u64,
+    /// Steps without a valid torque request (torque forced to zero).
+    pub request_invalid_steps: u64,
+    /// Frames sent.
+    pub frames_sent: u64,
+    /// Frames not sent: transmit queue full.
+    pub send_queue_full: u64,
+    /// Frames not sent: other bus errors.
+    pub send_errors: u64,
+    /// Receive errors from the bus.
+    pub recv_errors: u64,
+    /// Values clamped into a signal's range before encoding.
+    pub values_clamped: u64,
+}
+
+/// Report of the node for JSON.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlantNodeReport {
+    /// Counters.
+    pub stats: PlantNodeStats,
+    /// Per received message.
+    pub rx: Vec<MessageReport>,
+    /// Unknown IDs seen.
+    pub unknown_ids: u64,
+    /// Per transmitted message.
+    pub tx: Vec<TxReport>,
+}
+
+/// The plant node.
+pub struct PlantNode {
+    /// The physics.
+    pub plant: Plant,
+    db: Database,
+    roles: Resolved,
+    mon: Monitor,
+    tx: TxScheduler,
+    values: Vec<Vec<f64>>,
+    inputs: PlantInputs,
+    state_code: f64,
+    fault_bits: f64,
+    frame: Frame,
+    tol_s: f64,
+    /// Counters.
+    pub stats: PlantNodeStats,
+}
+
+impl PlantNode {
+    /// Builds the node; `db` and `roles` are checked already.
+    pub fn new(s: &Scenario, db: &Database, roles: Resolved, t0_s: f64) -> Result<Self, String> {
+        let tx_msgs = roles.plant_tx();
+        let names: Vec<&str> = tx_msgs
+            .iter()
+            .map(|&i| db.messages[i].name.as_str())
+            .collect();
+        Ok(PlantNode {
+            plant: Plant::new(s),
+            values: db
+                .messages
+                .iter()
+                .map(|m| vec![0.0; m.signals.len()])
+                .collect(),
+            tx: TxScheduler::new(db, &names, t0_s)?,
+            mon: Monitor::new(db, s.bus.monitor),
+            db: db.clone(),
+            roles,
+            inputs: PlantInputs::default(),
+            state_code: inv_state::INIT,
+            fault_bits: 0.0,
+            frame: Frame::new(0, false, &[]),
+            tol_s: 0.25 / s.sim.substep_hz,
+            stats: PlantNodeStats::default(),
+        })
+    }
+
+    fn valid(&self, r: Role, t: f64) -> bool {
+        self.mon.valid(r.msg, t)
+    }
+
+    fn value(&self, r: Role) -> f64 {
+        self.mon.values(r.msg)[r.sig]
+    }
+
+    /// One I/O step at `t_s`: receive, decide inputs, send what is due. Returns the inputs the
+    /// physics is to use until the next step.
+    pub fn io(&mut self, t_s: f64, bus: &mut impl Bus) -> PlantInputs {
+        self.stats.io_steps += 1;
+        loop {
+            match bus.try_recv() {
+                Ok(Some(f)) => {
+                    self.mon.on_frame(t_s, f.id, f.extended, f.payload());
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.stats.recv_errors += 1;
+                    break;
+                }
+            }
+        }
+        self.mon.poll(t_s);
+        let r = self.roles;
+        let req_ok = self.valid(r.torque_request, t_s)
+            && self.valid(r.inverter_mode, t_s)
+            && self.valid(r.inverter_enable, t_s);
+        let torque_mode = self.value(r.inverter_mode) == op_mode::TORQUE_CONTROL
+            && self.value(r.inverter_enable) >= 0.5;
+        let (request, enable, state) = if req_ok && torque_mode {
+            (
+                self.value(r.torque_request),
+                true,
+                inv_state::TORQUE_CONTROL,
+            )
+        } else if req_ok {
+            (0.0, false, inv_state::READY)
+        } else {
+            self.stats.request_invalid_steps += 1;
+            (0.0, false, inv_state::DISABLED)
+        };
+        let timed_out = self
+            .mon
+            .age_s(r.torque_request.msg, t_s)
+            .zip(self.db.messages[r.torque_request.msg].timeout_s)
+            .is_some_and(|(age, to)| age > to);
+        let last_rejected =
+            !req_ok && !timed_out && self.mon.counts(r.torque_request.msg).received > 0;
+        self.fault_bits = f64::from(u8::from(timed_out) | (u8::from(last_rejected) << 1));
+        self.state_code = state;
+        self.inputs.torque_request_nm = request;
+        self.inputs.inverter_enable = enable;
+        if self.valid(r.fuel_enable, t_s) {
+            self.inputs.fuel_enable = self.value(r.fuel_enable) >= 0.5;
+        }
+        self.transmit(t_s, bus);
+        self.inputs
+    }
+
+    fn transmit(&mut self, t_s: f64, bus: &mut impl Bus) {
+        let o = self.plant.outputs();
+        let r = self.roles;
+        let rpm = crate::rad_s_to_rpm;
+        let p_mech = o.bsg_torque_nm * o.omega_bsg_rad_s;
+        let p_dc = if p_mech >= 0.0 {
+            p_mech / INVERTER_EFFICIENCY
+        } else {
+            p_mech * INVERTER_EFFICIENCY
+        };
+        let i_dc = p_dc / DC_NOMINAL_V;
+        let eng = match o.engine_state {
+            Some(EngineState::Running) => eng_state::RUNNING,
+            Some(EngineState::Cranking) => eng_state::CRANKING,
+            _ => eng_state::STOPPED,
+        };
+        let fields: [(Role, f64); 10] = [
+            (r.bsg_speed, rpm(o.reported_bsg_speed_rad_s)),
+            (r.bsg_torque, o.bsg_torque_nm),
+            (r.inverter_state, self.state_code),
+            (r.inverter_faults, self.fault_bits),
+            (r.torque_available, o.torque_limit_nm),
+            (r.dc_voltage, DC_NOMINAL_V - DC_RESISTANCE_OHM * i_dc),
+            (r.dc_current, i_dc),
+            (r.crank_speed, rpm(o.omega_ice_rad_s)),
+            (r.engine_state, eng),
+            (r.engine_torque, o.engine_torque_nm),
+        ];
+        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
+            for &(role, v) in &fields {
+                if role.msg == mi {
+                    let (v, clamped) = super::fit(&self.db, role, v);
+                    self.stats.values_clamped += u64::from(clamped);
+                    self.values[mi][role.sig] = v;
+                }
+            }
+            if self
+                .tx
+                .build(mi, &self.values[mi], &mut self.frame)
+                .is_err()
+            {
+                self.stats.send_errors += 1;
+                continue;
+            }
+            match bus.send(&self.frame) {
+                Ok(()) => self.stats.frames_sent += 1,
+                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
+                Err(_) => self.stats.send_errors += 1,
+            }
+        }
+    }
+
+    /// Advances the physics by `dt_s` with the inputs of the last I/O step.
+    pub fn step(&mut self, dt_s: f64) -> PlantOutputs {
+        self.plant.step(&self.inputs, dt_s)
+    }
+
+    /// Inputs in force.
+    pub fn inputs(&self) -> &PlantInputs {
+        &self.inputs
+    }
+
+    /// Report (allocates; off the cycle).
+    pub fn report(&self) -> PlantNodeReport {
+        PlantNodeReport {
+            stats: self.stats,
+            rx: self.mon.report(),
+            unknown_ids: self.mon.unknown_ids,
+            tx: self.tx.report(),
+        }
+    }
+}
