@@ -124,7 +124,8 @@ fn main() -> ExitCode {
             if e.chain().any(|c| {
                 c.downcast_ref::<ConfigError>().is_some()
                     || c.downcast_ref::<DbcError>().is_some()
-                    || c.downcast_ref::<sim::SimError>().is_some_and(sim::SimError::is_input_error)
+                    || c.downcast_ref::<sim::SimError>()
+                        .is_some_and(sim::SimError::is_input_error)
                     || c.downcast_ref::<dbc_cmd::UsageError>().is_some()
             }) {
                 ExitCode::from(2)

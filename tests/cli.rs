@@ -261,7 +261,12 @@ fn hostile_dbc_files_exit_2_with_file_and_line() {
 fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
     let cfg = "config/engine-start.toml";
     fails_with_2(
-        &["sim", cfg, "--set", "bus.roles.torque_request=ECU_TorqueReq.Nope"],
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.torque_request=ECU_TorqueReq.Nope",
+        ],
         &["bsg_p0.dbc", "torque_request", "no signal `Nope`"],
     );
     // The bench DBC carries ±100 N m; a 150 N m machine needs a wider signal.
@@ -270,8 +275,16 @@ fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
         &["torque_request", "cannot carry [-150, 150]"],
     );
     fails_with_2(
-        &["sim", cfg, "--set", "bus.roles.inverter_mode=BENCH_Control.Command"],
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.inverter_mode=BENCH_Control.Command",
+        ],
         &["inverter_mode", "not cyclic"],
     );
-    fails_with_2(&["sim", cfg, "--set", "bus.dbc=nowhere.dbc"], &["nowhere.dbc", "cannot read"]);
+    fails_with_2(
+        &["sim", cfg, "--set", "bus.dbc=nowhere.dbc"],
+        &["nowhere.dbc", "cannot read"],
+    );
 }

@@ -159,14 +159,26 @@ fn monitor_counts_exactly_the_injected_faults_and_debounces_validity() {
         assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
     }
     assert!(mon.valid(mi, t));
-    // 1. One dropped frame: the next one is accepted, one frame counted lost, still valid.
+    // 1. One dropped frame: the next one skips a counter value: rejected (a skip is not valid),
+    //    the message invalid but still usable on the last accepted values.
     t += 1e-3;
     let _dropped = s.frame(100.0);
     t += 1e-3;
     let f = s.frame(100.0);
-    assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    assert_eq!(
+        feed(&mut mon, t, &f),
+        Verdict::Rejected(Reject::CounterJump)
+    );
+    assert!(!mon.valid(mi, t) && mon.usable(mi, t));
+    for _ in 0..2 {
+        t += 1e-3;
+        let f = s.frame(100.0);
+        assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
+    }
     assert!(mon.valid(mi, t));
-    // 2. A late frame (4 ms, inside the 5 ms timeout): accepted, no timeout.
+    // 2. A late frame (4 ms, inside the 5 ms timeout): accepted, no timeout; and a skip tolerated
+    //    by a larger max_delta_counter is accepted with the lost frame counted (checked below
+    //    on a second monitor).
     t += 4e-3;
     let f = s.frame(100.0);
     assert_eq!(feed(&mut mon, t, &f), Verdict::Accepted);
@@ -231,8 +243,9 @@ fn monitor_counts_exactly_the_injected_faults_and_debounces_validity() {
     t += 20e-3;
     assert!(!mon.valid(mi, t));
     let c = *mon.counts(mi);
+    assert!(!mon.usable(mi, t), "stale past the timeout");
     assert_eq!(c.timeouts, 1);
-    assert_eq!(c.frames_lost, 1);
+    assert_eq!(c.frames_lost, 0);
     assert_eq!(
         (
             c.counter_repeat,
@@ -241,9 +254,9 @@ fn monitor_counts_exactly_the_injected_faults_and_debounces_validity() {
             c.counter_jump,
             c.out_of_range
         ),
-        (1, 1, 1, 1, 1)
+        (1, 1, 1, 2, 1)
     );
-    assert_eq!(c.rejected(), 5);
+    assert_eq!(c.rejected(), 6);
     // After a timeout the counter resyncs on the next frame: two frames to valid again.
     for _ in 0..2 {
         t += 1e-3;
@@ -252,6 +265,24 @@ fn monitor_counts_exactly_the_injected_faults_and_debounces_validity() {
     }
     assert!(mon.valid(mi, t));
     assert_eq!(mon.values(mi)[si], 50.0);
+    // With max_delta_counter = 2 one skipped frame is tolerated and counted lost.
+    let mut lenient = Monitor::new(
+        &s.db,
+        MonitorConfig {
+            max_delta_counter: 2,
+            ..MonitorConfig::default()
+        },
+    );
+    let (a, _, b) = (s.frame(1.0), s.frame(1.0), s.frame(1.0));
+    assert_eq!(
+        lenient.on_frame(0.0, a.id, false, a.payload()),
+        Verdict::Accepted
+    );
+    assert_eq!(
+        lenient.on_frame(2e-3, b.id, false, b.payload()),
+        Verdict::Accepted
+    );
+    assert_eq!(lenient.counts(mi).frames_lost, 1);
     // Unknown IDs are counted.
     assert_eq!(mon.on_frame(t, 0x555, false, &[0; 8]), Verdict::Unknown);
     assert_eq!(mon.unknown_ids, 1);

@@ -4,10 +4,11 @@
 //! intrusion if so configured):
 //! 1. **DLC** equals the DBC message size, else rejected `wrong_dlc`;
 //! 2. **CRC** (E2E messages), else rejected `crc_error`;
-//! 3. **counter** (E2E messages): advance Δ = (new − last) mod 16. Δ = 1 is in sequence;
-//!    2 ≤ Δ ≤ `max_delta_counter` is accepted with Δ − 1 frames counted `frames_lost`; Δ = 0 is
-//!    rejected `counter_repeat`; a larger Δ is rejected `counter_jump` and the counter resyncs
-//!    to the new value. The first frame after start-up or a timeout only syncs the counter;
+//! 3. **counter** (E2E messages): advance Δ = (new − last) mod 16. Δ = 1 is in sequence (15 → 0
+//!    included); Δ = 0 is rejected `counter_repeat`; Δ > `max_delta_counter` (default 1: any skip)
+//!    is rejected `counter_jump` and the counter resyncs to the new value; with a larger
+//!    `max_delta_counter`, a tolerated skip is accepted and its Δ − 1 frames counted
+//!    `frames_lost`. The first frame after start-up or a timeout only syncs the counter;
 //! 4. **range**: every decoded value within the DBC's [min|max], else rejected `out_of_range`.
 //!
 //! Arrival time: an interval shorter than `early_fraction` × cycle is counted `too_early`
@@ -20,7 +21,14 @@
 //!   or the last timeout;
 //! - the last accepted frame is fresh: t − t_accepted ≤ the DBC timeout (`GenMsgTimeoutTime`).
 //!
-//! A timeout is counted once when a valid message goes stale. Values are kept from the last
+//! **Usable (the application's debounce).** A message is usable at t when it has been valid
+//! since start-up or its last timeout, and its last accepted frame is younger than the DBC
+//! timeout. A rejected frame makes the message invalid but not unusable: the nodes keep acting
+//! on the last accepted values (never on the rejected ones) until the timeout, so a single lost,
+//! late or corrupted frame is counted and nothing else; a fault that lasts past the timeout
+//! takes the message out of use within the timeout.
+//!
+//! A timeout is counted once when a usable message goes stale. Values are kept from the last
 //! accepted frame only.
 
 use serde::Serialize;
@@ -31,7 +39,7 @@ use super::{codec, e2e, Database};
 #[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MonitorConfig {
-    /// Largest accepted counter advance (AUTOSAR MaxDeltaCounter); 2 tolerates one lost frame.
+    /// Largest accepted counter advance (AUTOSAR MaxDeltaCounter); 1 rejects any skip.
     pub max_delta_counter: u8,
     /// Consecutive accepted frames needed to (re)gain validity.
     pub sync_frames: u32,
@@ -44,7 +52,7 @@ pub struct MonitorConfig {
 impl Default for MonitorConfig {
     fn default() -> Self {
         MonitorConfig {
-            max_delta_counter: 2,
+            max_delta_counter: 1,
             sync_frames: 2,
             early_fraction: 0.5,
             unknown_id_is_intrusion: false,
@@ -159,6 +167,7 @@ struct MsgState {
     last_good_s: Option<f64>,
     last_counter: Option<u8>,
     streak: u32,
+    qualified: bool,
     last_ok: bool,
     stale_counted: bool,
     values: Vec<f64>,
@@ -190,6 +199,7 @@ impl Monitor {
                 last_good_s: None,
                 last_counter: None,
                 streak: 0,
+                qualified: false,
                 last_ok: false,
                 stale_counted: true,
                 values: vec![f64::NAN; m.signals.len()],
@@ -241,6 +251,7 @@ impl Monitor {
                 st.streak = st.streak.saturating_add(1);
                 if st.streak >= self.cfg.sync_frames {
                     st.stale_counted = false;
+                    st.qualified = true;
                 }
                 Verdict::Accepted
             }
@@ -273,6 +284,7 @@ impl Monitor {
                 }
                 st.last_counter = None;
                 st.streak = 0;
+                st.qualified = false;
             }
         }
     }
@@ -287,6 +299,18 @@ impl Monitor {
             _ => false,
         };
         fresh && st.last_ok && st.streak >= self.cfg.sync_frames
+    }
+
+    /// Whether message `mi` is usable at `t_s`: qualified once since start-up or the last
+    /// timeout, and its last accepted frame younger than the timeout (see the module docs).
+    pub fn usable(&self, mi: usize, t_s: f64) -> bool {
+        let st = &self.states[mi];
+        let fresh = match (st.last_good_s, self.db.messages[mi].timeout_s) {
+            (Some(g), Some(to)) => t_s - g <= to,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        fresh && st.qualified
     }
 
     /// Values of the last accepted frame (NaN before any).

@@ -2,9 +2,10 @@
 //! with what is valid, send its requests at their DBC cycles.
 //!
 //! Feedback handling: the ECU gets `feedback_valid = false` whenever the inverter status message
-//! is not valid (timed out, or its last frame rejected); it then requests zero torque and does not
-//! advance its controller (see [`crate::ecu`]). It never computes a torque from stale or
-//! rejected feedback.
+//! is not usable (not yet qualified, or no accepted frame within the DBC timeout); it then
+//! requests zero torque and does not advance its controller (see [`crate::ecu`]). Between a
+//! rejected frame and the timeout it keeps using the last accepted values, never the rejected
+//! ones.
 
 use serde::Serialize;
 
@@ -119,9 +120,9 @@ impl EcuNode {
         }
         self.mon.poll(t_s);
         let r = self.roles;
-        let feedback_valid = self.mon.valid(r.bsg_speed.msg, t_s);
+        let feedback_valid = self.mon.usable(r.bsg_speed.msg, t_s);
         let engine_valid =
-            self.mon.valid(r.crank_speed.msg, t_s) && self.mon.valid(r.engine_state.msg, t_s);
+            self.mon.usable(r.crank_speed.msg, t_s) && self.mon.usable(r.engine_state.msg, t_s);
         if !feedback_valid {
             self.stats.feedback_invalid_steps += 1;
         }

@@ -5,8 +5,10 @@
 //! state at t). The physics then advances with those inputs until the next I/O step.
 //!
 //! Inverter reaction (until the fault state machine of the safety issue): torque is applied only
-//! while the torque-request message is valid, its mode is TorqueControl and Enable is set;
-//! otherwise the request is zero. State reported: TorqueControl, Ready (valid requests, no
+//! while the torque-request message is usable (see [`crate::dbc::monitor`]: valid once, last
+//! accepted frame younger than the DBC timeout), its mode is TorqueControl and Enable is set;
+//! otherwise the request is zero. So a lost or rejected request frame changes nothing until the
+//! timeout, and the torque is zero from the first I/O step after it. State reported: TorqueControl, Ready (valid requests, no
 //! torque enabled) or Disabled (no valid request); fault bit 0 = request timed out, bit 1 = last
 //! request frame rejected. The engine keeps its last valid fuel command.
 
@@ -105,8 +107,8 @@ impl PlantNode {
         })
     }
 
-    fn valid(&self, r: Role, t: f64) -> bool {
-        self.mon.valid(r.msg, t)
+    fn usable(&self, r: Role, t: f64) -> bool {
+        self.mon.usable(r.msg, t)
     }
 
     fn value(&self, r: Role) -> f64 {
@@ -131,9 +133,9 @@ impl PlantNode {
         }
         self.mon.poll(t_s);
         let r = self.roles;
-        let req_ok = self.valid(r.torque_request, t_s)
-            && self.valid(r.inverter_mode, t_s)
-            && self.valid(r.inverter_enable, t_s);
+        let req_ok = self.usable(r.torque_request, t_s)
+            && self.usable(r.inverter_mode, t_s)
+            && self.usable(r.inverter_enable, t_s);
         let torque_mode = self.value(r.inverter_mode) == op_mode::TORQUE_CONTROL
             && self.value(r.inverter_enable) >= 0.5;
         let (request, enable, state) = if req_ok && torque_mode {
@@ -153,13 +155,14 @@ impl PlantNode {
             .age_s(r.torque_request.msg, t_s)
             .zip(self.db.messages[r.torque_request.msg].timeout_s)
             .is_some_and(|(age, to)| age > to);
-        let last_rejected =
-            !req_ok && !timed_out && self.mon.counts(r.torque_request.msg).received > 0;
+        let last_rejected = !self.mon.valid(r.torque_request.msg, t_s)
+            && !timed_out
+            && self.mon.counts(r.torque_request.msg).received > 0;
         self.fault_bits = f64::from(u8::from(timed_out) | (u8::from(last_rejected) << 1));
         self.state_code = state;
         self.inputs.torque_request_nm = request;
         self.inputs.inverter_enable = enable;
-        if self.valid(r.fuel_enable, t_s) {
+        if self.usable(r.fuel_enable, t_s) {
             self.inputs.fuel_enable = self.value(r.fuel_enable) >= 0.5;
         }
         self.transmit(t_s, bus);
