@@ -76,6 +76,9 @@ pub struct Scenario {
     /// How plant and ECU exchange data (frames over a DBC, or directly).
     #[serde(default)]
     pub bus: BusConfig,
+    /// Real-time settings of the `plant` and `ecu` processes.
+    #[serde(default)]
+    pub rt: crate::rt::RtSettings,
 }
 
 /// How the offline simulator connects plant and ECU.
@@ -105,6 +108,10 @@ pub struct BusConfig {
     /// Extra transport latency of the in-process bus.
     #[serde(default)]
     pub latency_s: f64,
+    /// Real-time processes: the ECU's cycle starts this long after the plant's, so the status
+    /// the plant sent at t has arrived when the ECU computes (must be below a plant cycle).
+    #[serde(default = "default_ecu_phase")]
+    pub ecu_phase_s: f64,
     /// Receive-monitor settings.
     #[serde(default)]
     pub monitor: crate::dbc::monitor::MonitorConfig,
@@ -120,6 +127,7 @@ impl Default for BusConfig {
             dbc: default_dbc(),
             plant_cycle_s: default_plant_cycle(),
             latency_s: 0.0,
+            ecu_phase_s: default_ecu_phase(),
             monitor: Default::default(),
             roles: Roles::default(),
         }
@@ -132,6 +140,10 @@ fn default_dbc() -> PathBuf {
 
 fn default_plant_cycle() -> f64 {
     0.001
+}
+
+fn default_ecu_phase() -> f64 {
+    0.0002
 }
 
 /// `[bus.roles]`: `Message.Signal` for each value the processes exchange. The defaults are the
@@ -506,6 +518,15 @@ impl Scenario {
         v.pos("ecu.start.timeout_s", c.start.timeout_s);
         v.pos("bus.plant_cycle_s", self.bus.plant_cycle_s);
         v.non_neg("bus.latency_s", self.bus.latency_s);
+        v.range(
+            "bus.ecu_phase_s",
+            self.bus.ecu_phase_s,
+            0.0,
+            self.bus.plant_cycle_s * 0.99,
+        );
+        if let Some(p) = self.rt.fifo_priority {
+            v.range("rt.fifo_priority", p as f64, 1.0, 99.0);
+        }
         v.range(
             "bus.monitor.early_fraction",
             self.bus.monitor.early_fraction,

@@ -11,7 +11,8 @@
 //! - [`dbc`]: the DBC contract: loader, codec, E2E protection, receive monitor, transmit schedule;
 //! - [`bus`]: the bus trait and the in-process backend;
 //! - [`node`]: plant and ECU as bus nodes (monitor, schedule, roles), shared by the offline
-//!   simulator and the real-time processes.
+//!   simulator and the real-time processes;
+//! - [`rt`]: the real-time loop: monotonic clock, absolute deadlines, latency statistics.
 //!
 //! The binary `bsg-hil` (src/main.rs) is the only place that does I/O for a user.
 
@@ -21,6 +22,7 @@ pub mod dbc;
 pub mod ecu;
 pub mod node;
 pub mod plant;
+pub mod rt;
 pub mod sim;
 
 /// Revolutions per minute to radians per second.

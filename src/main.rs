@@ -12,7 +12,9 @@ use bsg_hil::config::{ConfigError, Scenario, TuningKind};
 use bsg_hil::dbc::DbcError;
 use bsg_hil::sim;
 
+mod bench_cmd;
 mod dbc_cmd;
+mod hil_cmd;
 
 #[derive(Parser)]
 #[command(
@@ -53,6 +55,36 @@ enum Cmd {
         /// real-time factor (simulated s per wall s).
         #[arg(long, value_name = "N")]
         bench: Option<u32>,
+    },
+    /// The main job: run plant and ECU as real-time processes on a CAN interface, record the
+    /// bus, and write the same summary, trace and plots as `sim`, plus timing and a comparison
+    /// with the offline sim.
+    Bench(bench_cmd::BenchArgs),
+    /// The plant as a real-time process on a CAN interface (the inverter and engine side).
+    Plant(hil_cmd::ProcArgs),
+    /// The ECU as a real-time process on a CAN interface.
+    Ecu {
+        #[command(flatten)]
+        args: hil_cmd::ProcArgs,
+        /// Tuning; default: the scenario's.
+        #[arg(long, value_enum)]
+        tuning: Option<TuningKind>,
+    },
+    /// The bare fixed-rate loop with its wake-up latency statistics, as JSON (to hold the loop
+    /// against cyclictest).
+    RtProbe {
+        /// Loop rate.
+        #[arg(long, default_value_t = 1000.0)]
+        rate_hz: f64,
+        /// Duration.
+        #[arg(long, default_value_t = 10.0)]
+        duration_s: f64,
+        /// SCHED_FIFO priority.
+        #[arg(long)]
+        fifo: Option<i32>,
+        /// Lock memory.
+        #[arg(long)]
+        mlockall: bool,
     },
     /// DBC tools: check a file, decode candump frames to JSON, encode a frame.
     Dbc {
@@ -157,6 +189,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             run_sim(&s, &kinds, &out)
         }
+        Cmd::Bench(a) => bench_cmd::bench(a),
+        Cmd::Plant(a) => hil_cmd::plant(a),
+        Cmd::Ecu { args, tuning } => hil_cmd::ecu(args, tuning),
+        Cmd::RtProbe {
+            rate_hz,
+            duration_s,
+            fifo,
+            mlockall,
+        } => hil_cmd::rt_probe(rate_hz, duration_s, fifo, mlockall),
         Cmd::Dbc { cmd } => match cmd {
             DbcCmd::Check { files, json } => dbc_cmd::check(&files, json),
             DbcCmd::Decode { dbc, frames } => dbc_cmd::decode(&dbc, &frames),

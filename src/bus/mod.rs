@@ -1,6 +1,8 @@
 //! The bus: one small trait (send, non-blocking receive), as python-can's `BusABC`, and the
 //! in-process backend the offline simulator uses. SocketCAN backends implement the same trait.
 
+pub mod socketcan;
+
 use std::collections::VecDeque;
 
 /// A CAN (FD) frame: ID, length and up to 64 data bytes, by value (no allocation).

@@ -19,7 +19,7 @@
 //! - its last received frame passed every check (values from a bad frame are never used);
 //! - at least `sync_frames` consecutive frames were accepted since start-up, the last rejection
 //!   or the last timeout;
-//! - the last accepted frame is fresh: t − t_accepted ≤ the DBC timeout (`GenMsgTimeoutTime`).
+//! - the last accepted frame is fresh: t − t_accepted < the DBC timeout (`GenMsgTimeoutTime`).
 //!
 //! **Usable (the application's debounce).** A message is usable at t when it has been valid
 //! since start-up or its last timeout, and its last accepted frame is younger than the DBC
@@ -277,7 +277,7 @@ impl Monitor {
             let (Some(timeout), Some(good)) = (m.timeout_s, st.last_good_s) else {
                 continue;
             };
-            if t_s - good > timeout {
+            if t_s - good >= timeout {
                 if !st.stale_counted {
                     st.counts.timeouts += 1;
                     st.stale_counted = true;
@@ -294,7 +294,7 @@ impl Monitor {
         let st = &self.states[mi];
         let m = &self.db.messages[mi];
         let fresh = match (st.last_good_s, m.timeout_s) {
-            (Some(g), Some(to)) => t_s - g <= to,
+            (Some(g), Some(to)) => t_s - g < to,
             (Some(_), None) => true,
             _ => false,
         };
@@ -306,7 +306,7 @@ impl Monitor {
     pub fn usable(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
         let fresh = match (st.last_good_s, self.db.messages[mi].timeout_s) {
-            (Some(g), Some(to)) => t_s - g <= to,
+            (Some(g), Some(to)) => t_s - g < to,
             (Some(_), None) => true,
             _ => false,
         };

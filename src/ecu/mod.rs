@@ -13,6 +13,7 @@
 //! | `cranking` | start request | t ≥ `release_s` and engine running → `running`; t ≥ `timeout_s` → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; torque 0 and controller held while the BSG speed feedback is invalid |
 //! | `running` | engine took over | — | speed control released: torque 0, inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | — | torque 0, inverter off, fuel off |
+//! | `safe-state` | inverter feedback was usable, then timed out (cranking or running) | — (re-arm: safety issue) | torque 0, inverter mode off, fuel as before |
 
 pub mod pi;
 pub mod tuning;
@@ -36,6 +37,8 @@ pub enum EcuState {
     Running,
     /// The engine did not run in time; BSG and fuel off.
     StartFailed,
+    /// Inverter feedback was lost (usable, then timed out): zero torque, inverter mode off.
+    SafeState,
 }
 
 impl EcuState {
@@ -46,6 +49,7 @@ impl EcuState {
             EcuState::Cranking => 1,
             EcuState::Running => 2,
             EcuState::StartFailed => 3,
+            EcuState::SafeState => 4,
         }
     }
 }
@@ -98,6 +102,8 @@ pub struct Ecu {
     timeout_s: f64,
     ref_rad_s: f64,
     release_time_s: Option<f64>,
+    feedback_seen: bool,
+    fuel_before_safe: bool,
 }
 
 impl Ecu {
@@ -121,6 +127,8 @@ impl Ecu {
             timeout_s: s.ecu.start.timeout_s,
             ref_rad_s: 0.0,
             release_time_s: None,
+            feedback_seen: false,
+            fuel_before_safe: false,
         })
     }
 
@@ -143,7 +151,14 @@ impl Ecu {
     pub fn step(&mut self, inp: &EcuInputs, dt_s: f64) -> EcuOutputs {
         let t = self.t_s;
         self.t_s += dt_s;
+        let lost = self.feedback_seen && !inp.feedback_valid;
+        self.feedback_seen |= inp.feedback_valid;
         self.state = match self.state {
+            EcuState::Cranking | EcuState::Running if lost => {
+                self.fuel_before_safe = true;
+                self.ctl.reset();
+                EcuState::SafeState
+            }
             EcuState::Standby if t >= self.begin_s => EcuState::Cranking,
             EcuState::Cranking if t >= self.release_s && inp.engine_running => {
                 self.release_time_s = Some(t);
@@ -166,6 +181,9 @@ impl Ecu {
         };
         match self.state {
             EcuState::Standby | EcuState::StartFailed => {}
+            EcuState::SafeState => {
+                out.fuel_enable = self.fuel_before_safe;
+            }
             EcuState::Running => {
                 out.inverter_enable = true;
                 out.fuel_enable = true;

@@ -62,6 +62,7 @@ pub struct EcuNode {
     cycle_s: f64,
     tol_s: f64,
     last: Option<EcuOutputs>,
+    feedback_valid: bool,
     /// Counters.
     pub stats: EcuNodeStats,
 }
@@ -95,6 +96,7 @@ impl EcuNode {
             cycle_s: s.ecu.cycle_s,
             tol_s: 0.25 / s.sim.substep_hz,
             last: None,
+            feedback_valid: false,
             stats: EcuNodeStats::default(),
         })
     }
@@ -123,6 +125,7 @@ impl EcuNode {
         let feedback_valid = self.mon.usable(r.bsg_speed.msg, t_s);
         let engine_valid =
             self.mon.usable(r.crank_speed.msg, t_s) && self.mon.usable(r.engine_state.msg, t_s);
+        self.feedback_valid = feedback_valid;
         if !feedback_valid {
             self.stats.feedback_invalid_steps += 1;
         }
@@ -140,7 +143,9 @@ impl EcuNode {
 
     fn transmit(&mut self, t_s: f64, out: &EcuOutputs, bus: &mut impl Bus) {
         let r = self.roles;
-        let mode = if out.inverter_enable {
+        let mode = if out.state == crate::ecu::EcuState::SafeState {
+            op_mode::OFF
+        } else if out.inverter_enable {
             op_mode::TORQUE_CONTROL
         } else {
             op_mode::STANDBY
@@ -168,6 +173,28 @@ impl EcuNode {
                 self.stats.send_errors += 1;
                 continue;
             }
+            match bus.send(&self.frame) {
+                Ok(()) => self.stats.frames_sent += 1,
+                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
+                Err(_) => self.stats.send_errors += 1,
+            }
+        }
+    }
+
+    /// Whether the inverter feedback was usable in the last step.
+    pub fn feedback_valid(&self) -> bool {
+        self.feedback_valid
+    }
+
+    /// Sends the torque request in its safe form (zero torque, inverter mode off, disabled) now,
+    /// outside the schedule: the process's last word when it stops.
+    pub fn send_safe(&mut self, _t_s: f64, bus: &mut impl Bus) {
+        let r = self.roles;
+        let mi = r.torque_request.msg;
+        self.values[mi][r.torque_request.sig] = 0.0;
+        self.values[mi][r.inverter_mode.sig] = op_mode::OFF;
+        self.values[mi][r.inverter_enable.sig] = 0.0;
+        if self.tx.build(mi, &self.values[mi], &mut self.frame).is_ok() {
             match bus.send(&self.frame) {
                 Ok(()) => self.stats.frames_sent += 1,
                 Err(BusError::QueueFull) => self.stats.send_queue_full += 1,

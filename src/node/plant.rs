@@ -8,7 +8,9 @@
 //! while the torque-request message is usable (see [`crate::dbc::monitor`]: valid once, last
 //! accepted frame younger than the DBC timeout), its mode is TorqueControl and Enable is set;
 //! otherwise the request is zero. So a lost or rejected request frame changes nothing until the
-//! timeout, and the torque is zero from the first I/O step after it. State reported: TorqueControl, Ready (valid requests, no
+//! timeout; at the first I/O step at or after it, a torque-controlling inverter blocks its power
+//! stage (torque zero at once) and the status frame sent in that step shows it: zero torque within
+//! the DBC timeout plus one cycle of the last request frame. State reported: TorqueControl, Ready (valid requests, no
 //! torque enabled) or Disabled (no valid request); fault bit 0 = request timed out, bit 1 = last
 //! request frame rejected. The engine keeps its last valid fuel command.
 
@@ -36,6 +38,8 @@ pub struct PlantNodeStats {
     pub io_steps: u64,
     /// Steps without a valid torque request (torque forced to zero).
     pub request_invalid_steps: u64,
+    /// Power stage blocked while applying torque (request lost or invalid).
+    pub torque_inhibits: u64,
     /// Frames sent.
     pub frames_sent: u64,
     /// Frames not sent: transmit queue full.
@@ -148,13 +152,19 @@ impl PlantNode {
             (0.0, false, inv_state::READY)
         } else {
             self.stats.request_invalid_steps += 1;
+            if self.state_code == inv_state::TORQUE_CONTROL {
+                // Fault reaction: block the power stage, torque zero now (not through T_m), so the
+                // status sent below already shows it.
+                self.plant.inhibit_torque();
+                self.stats.torque_inhibits += 1;
+            }
             (0.0, false, inv_state::DISABLED)
         };
         let timed_out = self
             .mon
             .age_s(r.torque_request.msg, t_s)
             .zip(self.db.messages[r.torque_request.msg].timeout_s)
-            .is_some_and(|(age, to)| age > to);
+            .is_some_and(|(age, to)| age >= to);
         let last_rejected = !self.mon.valid(r.torque_request.msg, t_s)
             && !timed_out
             && self.mon.counts(r.torque_request.msg).received > 0;
@@ -224,6 +234,11 @@ impl PlantNode {
     /// Advances the physics by `dt_s` with the inputs of the last I/O step.
     pub fn step(&mut self, dt_s: f64) -> PlantOutputs {
         self.plant.step(&self.inputs, dt_s)
+    }
+
+    /// Inverter state code reported (see [`super::inv_state`]).
+    pub fn state_code(&self) -> f64 {
+        self.state_code
     }
 
     /// Inputs in force.

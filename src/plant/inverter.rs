@@ -68,6 +68,12 @@ impl Inverter {
         target + (m0 - target) * (1.0 - a) * self.t_m_s / dt_s
     }
 
+    /// Blocks the power stage (pulse inhibit): the torque is zero at once, not through the lag.
+    /// The inverter's reaction to a lost or invalid torque request.
+    pub fn block(&mut self) {
+        self.torque_nm = 0.0;
+    }
+
     /// Torque now, after the last step.
     pub fn torque_nm(&self) -> f64 {
         self.torque_nm

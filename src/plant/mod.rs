@@ -206,6 +206,11 @@ impl Plant {
         }
     }
 
+    /// Blocks the inverter's power stage: torque zero at once (fault reaction).
+    pub fn inhibit_torque(&mut self) {
+        self.inverter.block();
+    }
+
     /// The inverter (limits, for the ECU's own copy of them).
     pub fn inverter(&self) -> &Inverter {
         &self.inverter

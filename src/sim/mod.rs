@@ -376,7 +376,7 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
         s,
         tuning,
         &rec.trace,
-        Timing {
+        RunFacts {
             t_fire: rec.t_fire,
             release,
             diverged: rec.diverged,
@@ -399,17 +399,27 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
     })
 }
 
-struct Timing {
-    t_fire: Option<f64>,
-    release: Option<f64>,
-    diverged: bool,
-    simulated_s: f64,
-    wall_s: f64,
-    loop_delay_s: f64,
-    running_at_end: bool,
+/// What a run knows besides its trace, for [`summarize`].
+#[derive(Debug, Clone, Copy)]
+pub struct RunFacts {
+    /// First time the engine ran.
+    pub t_fire: Option<f64>,
+    /// Time speed control was released.
+    pub release: Option<f64>,
+    /// The run was stopped as diverged.
+    pub diverged: bool,
+    /// Simulated (or run) time.
+    pub simulated_s: f64,
+    /// Wall time of the loop.
+    pub wall_s: f64,
+    /// Loop delay as run.
+    pub loop_delay_s: f64,
+    /// Engine running at the end.
+    pub running_at_end: bool,
 }
 
-fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: Timing) -> Summary {
+/// Reduces a trace to the summary figures (shared by `sim` and `bench`).
+pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) -> Summary {
     let m = crate::plant::belt::TwoMass::from_scenario(s);
     let (o01, o02, o0) = m.resonances_rad_s();
     let t: Vec<f64> = trace.iter().map(|r| r.t_s).collect();

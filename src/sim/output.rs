@@ -6,17 +6,25 @@ use std::path::Path;
 use super::{SimRun, TraceRow};
 
 /// Header of trace.csv; one column per [`TraceRow`] field, units in the names.
-pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated";
+pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated,bsg_friction_nm,rigid_belt_torque_nm";
 
 /// Writes trace rows as CSV (belt ratio `ratio` for the crank-side BSG speed).
 pub fn write_trace_csv(path: &Path, rows: &[TraceRow], ratio: f64) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(w, "{TRACE_HEADER}")?;
-    let rpm = crate::rad_s_to_rpm;
     for r in rows {
+        write_trace_row(&mut w, r, ratio)?;
+    }
+    w.flush()
+}
+
+/// Writes one trace row (no header).
+pub fn write_trace_row(w: &mut impl Write, r: &TraceRow, ratio: f64) -> std::io::Result<()> {
+    let rpm = crate::rad_s_to_rpm;
+    {
         writeln!(
             w,
-            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{}",
+            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{},{:.4},{:.4}",
             r.t_s,
             rpm(r.omega_bsg_rad_s),
             rpm(r.omega_ice_rad_s),
@@ -34,9 +42,46 @@ pub fn write_trace_csv(path: &Path, rows: &[TraceRow], ratio: f64) -> std::io::R
             r.engine_state,
             u8::from(r.bsg_stuck),
             u8::from(r.saturated),
-        )?;
+            r.bsg_friction_nm,
+            r.rigid_belt_torque_nm,
+        )
     }
-    w.flush()
+}
+
+/// Reads trace.csv back (the bench merges the processes' traces). Rows that do not parse are
+/// skipped and counted.
+pub fn read_trace_csv(path: &Path, ratio: f64) -> std::io::Result<(Vec<TraceRow>, usize)> {
+    let text = std::fs::read_to_string(path)?;
+    let rad = crate::rpm_to_rad_s;
+    let (mut rows, mut bad) = (Vec::new(), 0);
+    for line in text.lines().skip(1) {
+        let v: Vec<f64> = line.split(',').filter_map(|x| x.parse().ok()).collect();
+        if v.len() != 19 {
+            bad += 1;
+            continue;
+        }
+        rows.push(TraceRow {
+            t_s: v[0],
+            omega_bsg_rad_s: rad(v[1]),
+            omega_ice_rad_s: rad(v[2]),
+            speed_ref_rad_s: rad(v[4]) * ratio,
+            torque_request_nm: v[5],
+            bsg_torque_nm: v[6],
+            belt_torque_nm: v[7],
+            engine_torque_nm: v[8],
+            engine_indicated_nm: v[9],
+            twist_rad: v[10],
+            theta_crank_rad: v[11],
+            torque_limit_nm: v[12],
+            ecu_state: v[13] as u8,
+            engine_state: v[14] as u8,
+            bsg_stuck: v[15] != 0.0,
+            saturated: v[16] != 0.0,
+            bsg_friction_nm: v[17],
+            rigid_belt_torque_nm: v[18],
+        });
+    }
+    Ok((rows, bad))
 }
 
 /// Writes any serialisable value as pretty JSON.

@@ -1,0 +1,346 @@
+//! `bsg-hil bench`: the main job. Starts the plant and the ECU as child processes on a CAN
+//! interface with one common start time, records the bus (kernel receive timestamps, candump
+//! `-l` format), waits for the scenario to end, and reduces the processes' traces and reports to
+//! the same `summary.json`, `trace.csv` and plots as `bsg-hil sim`, plus `timing.json`, the bus
+//! log `candump.log` and `comparison.json` against the offline sim of the same scenario.
+//! `--kill-ecu-at` / `--kill-plant-at` SIGKILL a process mid-run (safety tests).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, UNIX_EPOCH};
+
+use anyhow::{bail, Context};
+use serde_json::{json, Value};
+use socketcan::{Socket, SocketOptions};
+
+use bsg_hil::bus::socketcan::{from_socketcan, SocketCanBus};
+use bsg_hil::bus::Frame;
+use bsg_hil::config::{Scenario, TuningKind};
+use bsg_hil::dbc::candump;
+use bsg_hil::rt;
+use bsg_hil::sim::{self, output, RunFacts, TraceRow};
+
+/// `bsg-hil bench` arguments.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Tuning; default: the scenario's.
+    #[arg(long, value_enum)]
+    pub tuning: Option<TuningKind>,
+    /// Override a config key (repeatable; passed to both processes).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Output directory.
+    #[arg(long, default_value = "target/bench")]
+    pub out: PathBuf,
+    /// CAN interface.
+    #[arg(long, default_value = "vcan0")]
+    pub iface: String,
+    /// SIGKILL the ECU process this long after the start.
+    #[arg(long, value_name = "S")]
+    pub kill_ecu_at: Option<f64>,
+    /// SIGKILL the plant process this long after the start.
+    #[arg(long, value_name = "S")]
+    pub kill_plant_at: Option<f64>,
+    /// Time given to both processes to load before the common start.
+    #[arg(long, default_value_t = 1.0)]
+    pub start_delay_s: f64,
+    /// SCHED_FIFO priority for both processes.
+    #[arg(long)]
+    pub fifo: Option<i32>,
+}
+
+struct Recorder {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<anyhow::Result<Vec<(f64, Frame)>>>,
+}
+
+fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
+    let bus = SocketCanBus::open(iface).map_err(|e| anyhow::anyhow!("recorder on {iface}: {e}"))?;
+    let sock = bus.socket();
+    sock.set_nonblocking(false)?;
+    sock.set_read_timeout(Duration::from_millis(50))?;
+    sock.set_recv_timestamp(true)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let handle = std::thread::Builder::new()
+        .name("recorder".into())
+        .spawn(move || {
+            let mut log = Vec::with_capacity(1 << 16);
+            let sock = bus.socket();
+            while !stop2.load(Ordering::Relaxed) {
+                match sock.read_frame_with_timestamp() {
+                    Ok((f, ts)) => {
+                        if let Some(fr) = from_socketcan(&f) {
+                            let t = ts
+                                .duration_since(UNIX_EPOCH)
+                                .map_or(0.0, |d| d.as_secs_f64());
+                            log.push((t, fr));
+                        }
+                    }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock
+                                | std::io::ErrorKind::TimedOut
+                                | std::io::ErrorKind::Interrupted
+                        ) => {}
+                    Err(e) => bail!("recorder on {}: {e}", bus.iface()),
+                }
+            }
+            Ok(log)
+        })?;
+    Ok(Recorder { stop, handle })
+}
+
+fn spawn(kind: &str, a: &BenchArgs, start_ns: i64, extra: &[String]) -> anyhow::Result<Child> {
+    let exe = std::env::current_exe()?;
+    let mut c = Command::new(exe);
+    c.arg(kind)
+        .arg("--config")
+        .arg(&a.scenario)
+        .arg("--iface")
+        .arg(&a.iface)
+        .arg("--out")
+        .arg(&a.out)
+        .arg("--start-at-ns")
+        .arg(start_ns.to_string());
+    for s in &a.set {
+        c.arg("--set").arg(s);
+    }
+    if let Some(p) = a.fifo {
+        c.arg("--fifo").arg(p.to_string());
+    }
+    c.args(extra);
+    c.spawn()
+        .with_context(|| format!("starting the {kind} process"))
+}
+
+fn kill_at(pid: u32, at_ns: i64) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        rt::sleep_until_ns(at_ns);
+        // SAFETY: kill(2) on a child's pid; the worst case is ESRCH if it already ended.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    })
+}
+
+fn read_json(p: &Path) -> Option<Value> {
+    std::fs::read_to_string(p)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+}
+
+/// Merges the ECU's trace (reference, state, saturation) into the plant's rows.
+fn merge_ecu(rows: &mut [TraceRow], ecu_csv: &Path) {
+    let Ok(text) = std::fs::read_to_string(ecu_csv) else {
+        return;
+    };
+    let ecu: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').filter_map(|x| x.parse().ok()).collect())
+        .filter(|v: &Vec<f64>| v.len() == 6)
+        .collect();
+    let mut j = 0;
+    for r in rows.iter_mut() {
+        while j + 1 < ecu.len() && ecu[j + 1][0] <= r.t_s {
+            j += 1;
+        }
+        if let Some(e) = ecu.get(j).filter(|e| e[0] <= r.t_s) {
+            r.speed_ref_rad_s = e[1];
+            r.ecu_state = e[3] as u8;
+            r.saturated = e[4] != 0.0;
+        }
+    }
+}
+
+/// RMS difference of the crank speed between two traces, the second interpolated at the first's
+/// times (rpm).
+fn crank_rms_diff_rpm(a: &[TraceRow], b: &[TraceRow]) -> Option<f64> {
+    if b.len() < 2 {
+        return None;
+    }
+    let (mut sum, mut n, mut j) = (0.0, 0usize, 0);
+    for r in a {
+        while j + 2 < b.len() && b[j + 1].t_s < r.t_s {
+            j += 1;
+        }
+        let (p, q) = (&b[j], &b[j + 1]);
+        if r.t_s < p.t_s || r.t_s > q.t_s {
+            continue;
+        }
+        let f = (r.t_s - p.t_s) / (q.t_s - p.t_s);
+        let v = p.omega_ice_rad_s + f * (q.omega_ice_rad_s - p.omega_ice_rad_s);
+        let d = bsg_hil::rad_s_to_rpm(r.omega_ice_rad_s - v);
+        sum += d * d;
+        n += 1;
+    }
+    (n > 0).then(|| (sum / n as f64).sqrt())
+}
+
+/// `bsg-hil bench`.
+pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    let s = Scenario::load(&a.scenario, &a.set)?;
+    let kind = a.tuning.unwrap_or(s.ecu.tuning);
+    if s.bus.link != bsg_hil::config::LinkKind::Dbc {
+        bail!(crate::dbc_cmd::UsageError(format!(
+            "{}: bus.link must be \"dbc\" for the bench (it runs over CAN)",
+            a.scenario.display()
+        )));
+    }
+    crate::hil_cmd::check_iface(&a.iface)?;
+    std::fs::create_dir_all(&a.out)?;
+    for f in [
+        "plant-report.json",
+        "ecu-report.json",
+        "plant-trace.csv",
+        "ecu-trace.csv",
+    ] {
+        let _ = std::fs::remove_file(a.out.join(f));
+    }
+    let rec = start_recorder(&a.iface)?;
+    let start_ns = rt::now_ns() + (a.start_delay_s * 1e9) as i64;
+    let wall0 = std::time::Instant::now();
+    let tuning_arg = vec!["--tuning".to_string(), kind.as_str().to_string()];
+    let mut plant = spawn("plant", &a, start_ns, &[])?;
+    let mut ecu = spawn("ecu", &a, start_ns, &tuning_arg)?;
+    let mut killers = Vec::new();
+    if let Some(t) = a.kill_ecu_at {
+        killers.push(kill_at(ecu.id(), start_ns + (t * 1e9) as i64));
+    }
+    if let Some(t) = a.kill_plant_at {
+        killers.push(kill_at(plant.id(), start_ns + (t * 1e9) as i64));
+    }
+    let ps = plant.wait()?;
+    let es = ecu.wait()?;
+    for k in killers {
+        let _ = k.join();
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    rec.stop.store(true, Ordering::Relaxed);
+    let log = rec
+        .handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("recorder panicked"))??;
+    let wall_s = wall0.elapsed().as_secs_f64() - a.start_delay_s;
+
+    // The bus log, candump -l format.
+    let log_path = a.out.join("candump.log");
+    {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(&log_path)?);
+        for (t, f) in &log {
+            writeln!(w, "{}", candump::format_log_line(*t, &a.iface, f))?;
+        }
+        w.flush()?;
+    }
+    let killed_ecu = a.kill_ecu_at.is_some();
+    let killed_plant = a.kill_plant_at.is_some();
+    if !ps.success() && !killed_plant {
+        bail!("the plant process failed ({ps}); see its messages above");
+    }
+    if !es.success() && !killed_ecu {
+        bail!("the ECU process failed ({es}); see its messages above");
+    }
+    let plant_rep = read_json(&a.out.join("plant-report.json"));
+    let ecu_rep = read_json(&a.out.join("ecu-report.json"));
+
+    // Trace and summary, as the sim writes them.
+    let ratio = s.ratio();
+    let (mut rows, bad) = output::read_trace_csv(&a.out.join("plant-trace.csv"), ratio)
+        .context("reading the plant's trace")?;
+    merge_ecu(&mut rows, &a.out.join("ecu-trace.csv"));
+    // The ECU process computed the same tuning from the same scenario at its start-up.
+    let tuning = bsg_hil::ecu::tuning::compute(&s, kind)?;
+    let facts = RunFacts {
+        t_fire: rows.iter().find(|r| r.engine_state == 2).map(|r| r.t_s),
+        release: ecu_rep.as_ref().and_then(|r| r["release_s"].as_f64()),
+        diverged: false,
+        simulated_s: rows.last().map_or(0.0, |r| r.t_s),
+        wall_s,
+        loop_delay_s: s.bus.plant_cycle_s,
+        running_at_end: rows.last().is_some_and(|r| r.engine_state == 2),
+    };
+    let summary = sim::summarize(&s, tuning, &rows, facts);
+    let run = sim::SimRun {
+        trace: rows,
+        summary,
+    };
+    output::write_run(&a.out, &run, ratio)?;
+    let frames_rejected: u64 = [&plant_rep, &ecu_rep]
+        .iter()
+        .filter_map(|r| r.as_ref())
+        .flat_map(|r| r["node"]["rx"].as_array().cloned().unwrap_or_default())
+        .map(|m| m["rejected"].as_u64().unwrap_or(0))
+        .sum();
+    let missed: u64 = [&plant_rep, &ecu_rep]
+        .iter()
+        .filter_map(|r| r.as_ref())
+        .map(|r| r["timing"]["missed_deadlines"].as_u64().unwrap_or(0))
+        .sum();
+    let timing = json!({
+        "plant": plant_rep.as_ref().map(|r| json!({"latency": r["latency"], "timing": r["timing"], "rt_warnings": r["rt_warnings"], "exit": r["exit"]})),
+        "ecu": ecu_rep.as_ref().map(|r| json!({"latency": r["latency"], "timing": r["timing"], "rt_warnings": r["rt_warnings"], "exit": r["exit"]})),
+        "missed_deadlines": missed,
+        "frames_rejected": frames_rejected,
+        "frames_logged": log.len(),
+        "trace_rows_unparsed": bad,
+        "in_vm": std::env::var("BSG_HIL_IN_VM").is_ok(),
+    });
+    output::write_json(&a.out.join("timing.json"), &timing)?;
+    let mut sum_v = serde_json::to_value(&run.summary)?;
+    sum_v["bus"] = json!({
+        "iface": a.iface, "frames_rejected": frames_rejected, "frames_logged": log.len(),
+        "plant": plant_rep.as_ref().map(|r| r["node"].clone()),
+        "ecu": ecu_rep.as_ref().map(|r| r["node"].clone()),
+    });
+    output::write_json(&a.out.join("summary.json"), &sum_v)?;
+
+    // The offline sim of the same scenario, for comparison.
+    let offline = sim::run(&s, kind)?;
+    let pct = |x: Option<f64>, y: Option<f64>| match (x, y) {
+        (Some(x), Some(y)) if y != 0.0 => Some(100.0 * (x / y - 1.0)),
+        _ => None,
+    };
+    let b = &run.summary;
+    let o = &offline.summary;
+    let cmp = json!({
+        "scenario": s.scenario.name, "tuning": kind.as_str(),
+        "bench": {"t_750rpm_s": b.t_750rpm_s, "start_vibration_nm": b.start_vibration_nm, "residual_vibration_nm": b.residual_vibration_nm, "idle_held": b.idle_held},
+        "sim": {"t_750rpm_s": o.t_750rpm_s, "start_vibration_nm": o.start_vibration_nm, "residual_vibration_nm": o.residual_vibration_nm, "idle_held": o.idle_held},
+        "t_750rpm_diff_pct": pct(b.t_750rpm_s, o.t_750rpm_s),
+        "start_vibration_diff_pct": pct(b.start_vibration_nm, o.start_vibration_nm),
+        "crank_speed_rms_diff_rpm": crank_rms_diff_rpm(&run.trace, &offline.trace),
+    });
+    output::write_json(&a.out.join("comparison.json"), &cmp)?;
+    println!(
+        "bench {} [{}] on {}: t_750rpm {} s (sim {}), start vibration {} N m (sim {}), idle held {}, missed deadlines {}, frames rejected {}",
+        s.scenario.name,
+        kind.as_str(),
+        a.iface,
+        fmt(b.t_750rpm_s, 3),
+        fmt(o.t_750rpm_s, 3),
+        fmt(b.start_vibration_nm, 2),
+        fmt(o.start_vibration_nm, 2),
+        b.idle_held,
+        timing["missed_deadlines"],
+        frames_rejected
+    );
+    println!("report:  {}", a.out.join("summary.json").display());
+    println!("timing:  {}", a.out.join("timing.json").display());
+    println!("vs sim:  {}", a.out.join("comparison.json").display());
+    println!("plot:    {}", a.out.join("plot.svg").display());
+    println!(
+        "bus log: {} ({} frames, candump -l format)",
+        log_path.display(),
+        log.len()
+    );
+    Ok(())
+}
+
+fn fmt(v: Option<f64>, d: usize) -> String {
+    v.map_or("n/a".into(), |v| format!("{v:.d$}"))
+}

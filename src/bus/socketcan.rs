@@ -1,0 +1,99 @@
+//! SocketCAN backend of [`Bus`]: a raw CAN socket on an interface (vcan0, can0), non-blocking.
+//!
+//! ENOBUFS (the transmit queue is full: a vcan's default txqueuelen of 10 under a burst) is
+//! reported as [`BusError::QueueFull`]; ENETDOWN/ENODEV/ENXIO as [`BusError::Down`]. Neither
+//! is fatal here: the node counts them and the process decides when a fault has persisted.
+
+use std::io;
+
+use socketcan::{CanFrame, CanSocket, EmbeddedFrame, ExtendedId, Socket, StandardId};
+
+use super::{Bus, BusError, Frame};
+
+/// A raw CAN socket.
+pub struct SocketCanBus {
+    sock: CanSocket,
+    iface: String,
+}
+
+impl SocketCanBus {
+    /// Opens `iface` non-blocking.
+    pub fn open(iface: &str) -> Result<Self, BusError> {
+        let sock = CanSocket::open(iface).map_err(|e| classify(iface, e))?;
+        sock.set_nonblocking(true).map_err(|e| classify(iface, e))?;
+        Ok(SocketCanBus {
+            sock,
+            iface: iface.to_string(),
+        })
+    }
+
+    /// The interface name.
+    pub fn iface(&self) -> &str {
+        &self.iface
+    }
+
+    /// The socket, for blocking reads with timestamps (the recorder).
+    pub fn socket(&self) -> &CanSocket {
+        &self.sock
+    }
+}
+
+fn classify(iface: &str, e: io::Error) -> BusError {
+    match e.raw_os_error() {
+        Some(libc::ENOBUFS) => BusError::QueueFull,
+        Some(libc::ENETDOWN) | Some(libc::ENODEV) | Some(libc::ENXIO) => {
+            BusError::Down(format!("{iface}: {e}"))
+        }
+        _ => BusError::Io(format!("{iface}: {e}")),
+    }
+}
+
+/// Converts a socketcan frame to ours (error and remote frames give None).
+pub fn from_socketcan(f: &CanFrame) -> Option<Frame> {
+    match f {
+        CanFrame::Data(d) => {
+            let (id, ext) = match d.id() {
+                socketcan::Id::Standard(s) => (u32::from(s.as_raw()), false),
+                socketcan::Id::Extended(e) => (e.as_raw(), true),
+            };
+            Some(Frame::new(id, ext, d.data()))
+        }
+        _ => None,
+    }
+}
+
+/// Converts our frame to a socketcan one (classic CAN: at most 8 bytes).
+pub fn to_socketcan(f: &Frame) -> Option<CanFrame> {
+    if f.len > 8 {
+        return None;
+    }
+    if f.extended {
+        CanFrame::new(ExtendedId::new(f.id)?, f.payload())
+    } else {
+        CanFrame::new(StandardId::new(u16::try_from(f.id).ok()?)?, f.payload())
+    }
+}
+
+impl Bus for SocketCanBus {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        let f = to_socketcan(frame)
+            .ok_or_else(|| BusError::Io(format!("frame {frame:?} does not fit classic CAN")))?;
+        self.sock
+            .write_frame(&f)
+            .map_err(|e| classify(&self.iface, e))
+    }
+
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        loop {
+            match self.sock.read_frame() {
+                Ok(f) => match from_socketcan(&f) {
+                    Some(fr) => return Ok(Some(fr)),
+                    None => continue, // error/remote frames: skip
+                },
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => return Ok(None),
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(classify(&self.iface, e)),
+            }
+        }
+    }
+}
