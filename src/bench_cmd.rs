@@ -46,8 +46,8 @@ pub struct BenchArgs {
     /// SIGKILL the plant process this long after the start.
     #[arg(long, value_name = "S")]
     pub kill_plant_at: Option<f64>,
-    /// Time given to both processes to load before the common start.
-    #[arg(long, default_value_t = 1.0)]
+    /// Time from both processes being ready to the common start.
+    #[arg(long, default_value_t = 0.1)]
     pub start_delay_s: f64,
     /// SCHED_FIFO priority for both processes.
     #[arg(long)]
@@ -97,7 +97,7 @@ fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
     Ok(Recorder { stop, handle })
 }
 
-fn spawn(kind: &str, a: &BenchArgs, start_ns: i64, extra: &[String]) -> anyhow::Result<Child> {
+fn spawn(kind: &str, a: &BenchArgs, extra: &[String]) -> anyhow::Result<Child> {
     let exe = std::env::current_exe()?;
     let mut c = Command::new(exe);
     c.arg(kind)
@@ -107,8 +107,9 @@ fn spawn(kind: &str, a: &BenchArgs, start_ns: i64, extra: &[String]) -> anyhow::
         .arg(&a.iface)
         .arg("--out")
         .arg(&a.out)
-        .arg("--start-at-ns")
-        .arg(start_ns.to_string());
+        .arg("--start-from-stdin")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped());
     for s in &a.set {
         c.arg("--set").arg(s);
     }
@@ -203,11 +204,25 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_file(a.out.join(f));
     }
     let rec = start_recorder(&a.iface)?;
-    let start_ns = rt::now_ns() + (a.start_delay_s * 1e9) as i64;
-    let wall0 = std::time::Instant::now();
     let tuning_arg = vec!["--tuning".to_string(), kind.as_str().to_string()];
-    let mut plant = spawn("plant", &a, start_ns, &[])?;
-    let mut ecu = spawn("ecu", &a, start_ns, &tuning_arg)?;
+    let mut plant = spawn("plant", &a, &[])?;
+    let mut ecu = spawn("ecu", &a, &tuning_arg)?;
+    // Both load, apply their real-time settings and say READY; then one common start time.
+    for (name, child) in [("plant", &mut plant), ("ecu", &mut ecu)] {
+        let out = child.stdout.take().context("child stdout")?;
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line)?;
+        if line.trim() != "READY" {
+            let _ = child.kill();
+            bail!("the {name} process did not get ready (see its messages above)");
+        }
+    }
+    let start_ns = rt::now_ns() + (a.start_delay_s * 1e9) as i64;
+    for child in [&mut plant, &mut ecu] {
+        let mut stdin = child.stdin.take().context("child stdin")?;
+        writeln!(stdin, "{start_ns}")?;
+    }
+    let wall0 = std::time::Instant::now();
     let mut killers = Vec::new();
     if let Some(t) = a.kill_ecu_at {
         killers.push(kill_at(ecu.id(), start_ns + (t * 1e9) as i64));
@@ -226,7 +241,7 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         .handle
         .join()
         .map_err(|_| anyhow::anyhow!("recorder panicked"))??;
-    let wall_s = wall0.elapsed().as_secs_f64() - a.start_delay_s;
+    let wall_s = (wall0.elapsed().as_secs_f64() - a.start_delay_s).max(0.0);
 
     // The bus log, candump -l format.
     let log_path = a.out.join("candump.log");

@@ -41,10 +41,13 @@ pub struct ProcArgs {
     /// Directory for the trace and the report.
     #[arg(long, default_value = "target/hil")]
     pub out: PathBuf,
-    /// Start of the first cycle, CLOCK_MONOTONIC ns (the bench gives both processes the same);
-    /// default: 100 ms from now.
-    #[arg(long)]
+    /// Start of the first cycle, CLOCK_MONOTONIC ns; default: 100 ms after the loop is ready.
+    #[arg(long, conflicts_with = "start_from_stdin")]
     pub start_at_ns: Option<i64>,
+    /// Handshake for an orchestrator: once loaded and ready (real-time settings applied, memory
+    /// locked), print `READY` on stdout and read the start time (CLOCK_MONOTONIC ns) from stdin.
+    #[arg(long)]
+    pub start_from_stdin: bool,
     /// Stop after this long; default: the scenario's duration. 0 runs until a signal.
     #[arg(long)]
     pub duration_s: Option<f64>,
@@ -171,12 +174,61 @@ fn supervise<R: Send + 'static, T: Send + 'static>(
     Ok((out, rows))
 }
 
-fn start_and_end(args: &ProcArgs, s: &Scenario) -> (i64, Option<f64>) {
-    let start = args
-        .start_at_ns
-        .unwrap_or_else(|| rt::now_ns() + 100_000_000);
+fn end_of(args: &ProcArgs, s: &Scenario) -> Option<f64> {
     let dur = args.duration_s.unwrap_or(s.scenario.duration_s);
-    (start, (dur > 0.0).then_some(dur))
+    (dur > 0.0).then_some(dur)
+}
+
+/// The main thread's side of the start handshake with the loop thread.
+struct Handshake {
+    ready_rx: std::sync::mpsc::Receiver<()>,
+    start_tx: std::sync::mpsc::Sender<i64>,
+}
+
+/// The loop thread's side: say ready, wait for the start time.
+struct LoopSide {
+    ready_tx: std::sync::mpsc::Sender<()>,
+    start_rx: std::sync::mpsc::Receiver<i64>,
+}
+
+impl LoopSide {
+    fn ready_then_start(self) -> i64 {
+        let _ = self.ready_tx.send(());
+        self.start_rx.recv().unwrap_or_else(|_| rt::now_ns())
+    }
+}
+
+fn handshake() -> (Handshake, LoopSide) {
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let (start_tx, start_rx) = std::sync::mpsc::channel();
+    (
+        Handshake { ready_rx, start_tx },
+        LoopSide { ready_tx, start_rx },
+    )
+}
+
+impl Handshake {
+    /// Waits until the loop thread is ready, then gives it the start time: from the arguments,
+    /// from stdin after printing READY (orchestrated), or 100 ms from now.
+    fn start(self, args: &ProcArgs) -> anyhow::Result<i64> {
+        self.ready_rx
+            .recv()
+            .context("the real-time thread ended before it was ready")?;
+        let start = if args.start_from_stdin {
+            println!("READY");
+            std::io::stdout().flush()?;
+            let mut line = String::new();
+            std::io::stdin().read_line(&mut line)?;
+            line.trim()
+                .parse::<i64>()
+                .with_context(|| format!("start time on stdin: `{}`", line.trim()))?
+        } else {
+            args.start_at_ns
+                .unwrap_or_else(|| rt::now_ns() + 100_000_000)
+        };
+        let _ = self.start_tx.send(start);
+        Ok(start)
+    }
 }
 
 fn write_report<N: Serialize>(dir: &Path, name: &str, r: &ProcessReport<N>) -> anyhow::Result<()> {
@@ -228,7 +280,8 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
     let period_s = s.bus.plant_cycle_s;
     let trace_n = ((period_s / s.sim.trace_period_s).round() as usize).max(1);
     let trace_dt = period_s / trace_n as f64;
-    let (start_ns, end_s) = start_and_end(&args, &s);
+    let end_s = end_of(&args, &s);
+    let (hs, side) = handshake();
     let mut node = PlantNode::new(&s, &db, roles, 0.0).map_err(anyhow::Error::msg)?;
     let mech = *node.plant.mechanics();
     let stop = Arc::new(AtomicBool::new(false));
@@ -239,6 +292,7 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
         .name("plant-rt".into())
         .spawn(move || {
             let rt_warnings = rt::apply(&rts);
+            let start_ns = side.ready_then_start();
             let mut sched = Schedule::new(start_ns, (period_s * 1e9).round() as i64);
             let mut health = BusHealth::new(bus_fail_s, period_s);
             let mut dropped = 0u64;
@@ -311,6 +365,7 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
             };
             (end, node)
         })?;
+    let start_ns = hs.start(&args)?;
     let trace_path = args.out.join("plant-trace.csv");
     let mut w = std::io::BufWriter::new(std::fs::File::create(&trace_path)?);
     writeln!(w, "{}", bsg_hil::sim::output::TRACE_HEADER)?;
@@ -357,7 +412,8 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)?;
     let period_s = s.ecu.cycle_s;
     let phase_s = s.bus.ecu_phase_s;
-    let (start_ns, end_s) = start_and_end(&args, &s);
+    let end_s = end_of(&args, &s);
+    let (hs, side) = handshake();
     let mut node = EcuNode::new(&s, &db, roles, kind, 0.0).map_err(anyhow::Error::msg)?;
     let stop = Arc::new(AtomicBool::new(false));
     let (mut prod, cons) = rtrb::RingBuffer::<EcuRow>::new(1 << 16);
@@ -367,6 +423,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
         .name("ecu-rt".into())
         .spawn(move || {
             let rt_warnings = rt::apply(&rts);
+            let start_ns = side.ready_then_start();
             let phase_ns = (phase_s * 1e9).round() as i64;
             let mut sched = Schedule::new(start_ns + phase_ns, (period_s * 1e9).round() as i64);
             let mut health = BusHealth::new(bus_fail_s, period_s);
@@ -428,6 +485,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
             };
             (end, node)
         })?;
+    let start_ns = hs.start(&args)?;
     let trace_path = args.out.join("ecu-trace.csv");
     let mut w = std::io::BufWriter::new(std::fs::File::create(&trace_path)?);
     writeln!(w, "{ECU_TRACE_HEADER}")?;
@@ -493,10 +551,12 @@ pub fn rt_probe(
         )
         .into());
     }
+    // As cyclictest does by default: with a real-time priority, also hold cpu_dma_latency at 0.
     let settings = RtSettings {
         fifo_priority: fifo,
         mlockall,
         cpu: None,
+        cpu_dma_latency_us: fifo.map(|_| 0),
     };
     let handle = std::thread::spawn(move || {
         let warnings = rt::apply(&settings);

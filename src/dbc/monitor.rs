@@ -35,6 +35,10 @@ use serde::Serialize;
 
 use super::{codec, e2e, Database};
 
+/// Times closer than this count as equal (cycle times are computed in floating point: an age
+/// of exactly one timeout must read as "timed out", not 4.9999999 ms).
+pub const TIME_EPS_S: f64 = 1e-7;
+
 /// Monitor settings (documented defaults).
 #[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -277,7 +281,7 @@ impl Monitor {
             let (Some(timeout), Some(good)) = (m.timeout_s, st.last_good_s) else {
                 continue;
             };
-            if t_s - good >= timeout {
+            if t_s - good >= timeout - TIME_EPS_S {
                 if !st.stale_counted {
                     st.counts.timeouts += 1;
                     st.stale_counted = true;
@@ -294,7 +298,7 @@ impl Monitor {
         let st = &self.states[mi];
         let m = &self.db.messages[mi];
         let fresh = match (st.last_good_s, m.timeout_s) {
-            (Some(g), Some(to)) => t_s - g < to,
+            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
             (Some(_), None) => true,
             _ => false,
         };
@@ -306,7 +310,7 @@ impl Monitor {
     pub fn usable(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
         let fresh = match (st.last_good_s, self.db.messages[mi].timeout_s) {
-            (Some(g), Some(to)) => t_s - g < to,
+            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
             (Some(_), None) => true,
             _ => false,
         };

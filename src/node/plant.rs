@@ -164,7 +164,7 @@ impl PlantNode {
             .mon
             .age_s(r.torque_request.msg, t_s)
             .zip(self.db.messages[r.torque_request.msg].timeout_s)
-            .is_some_and(|(age, to)| age >= to);
+            .is_some_and(|(age, to)| age >= to - crate::dbc::monitor::TIME_EPS_S);
         let last_rejected = !self.mon.valid(r.torque_request.msg, t_s)
             && !timed_out
             && self.mon.counts(r.torque_request.msg).received > 0;

@@ -202,11 +202,32 @@ pub struct RtSettings {
     pub mlockall: bool,
     /// Pin the loop thread to this CPU.
     pub cpu: Option<usize>,
+    /// Hold /dev/cpu_dma_latency at this many µs while the process runs (0 keeps the CPUs out
+    /// of deep idle states, as cyclictest does by default).
+    pub cpu_dma_latency_us: Option<i32>,
 }
+
+/// The open /dev/cpu_dma_latency: the request holds while the file is open.
+static DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
 
 /// What applying the settings did: each item either applied or a warning (no privilege).
 pub fn apply(settings: &RtSettings) -> Vec<String> {
     let mut warnings = Vec::new();
+    if let Some(us) = settings.cpu_dma_latency_us {
+        use std::io::Write;
+        let r = std::fs::OpenOptions::new()
+            .write(true)
+            .open("/dev/cpu_dma_latency")
+            .and_then(|mut f| f.write_all(&us.to_ne_bytes()).map(|_| f));
+        match r {
+            Ok(f) => {
+                let _ = DMA_LATENCY.set(f);
+            }
+            Err(e) => warnings.push(format!(
+                "/dev/cpu_dma_latency {us} us failed ({e}); carrying on"
+            )),
+        }
+    }
     if settings.mlockall {
         // SAFETY: mlockall has no memory-safety preconditions.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {

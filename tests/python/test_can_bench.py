@@ -1,0 +1,145 @@
+"""The bench over a real SocketCAN interface (marked `vcan`): runs in CI inside tools/vcan-vm,
+skips elsewhere with the reason.
+
+Reactions are asserted from the recorded bus log's kernel timestamps, decoded with cantools
+(independent of the Rust codec), never from sleeps.
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import tempfile
+import subprocess
+import time
+
+import cantools
+import pytest
+
+IFACE = os.environ.get("BSG_HIL_VCAN", "")
+pytestmark = pytest.mark.vcan
+
+needs_vcan = pytest.mark.skipif(
+    not IFACE or not os.path.exists(f"/sys/class/net/{IFACE}"),
+    reason="needs a CAN interface: set BSG_HIL_VCAN=vcan0 with vcan up (tools/vcan-up), "
+    "or run tools/vcan-vm tools/test-can",
+)
+
+TIMEOUT_S = 0.005  # GenMsgTimeoutTime of ECU_TorqueReq and INV_Status in dbc/bsg_p0.dbc
+CYCLE_S = 0.001
+
+
+def run_bench(bsg_hil, root, out, *extra):
+    out = root / "target" / "can-tests" / out
+    shutil.rmtree(out, ignore_errors=True)
+    p = subprocess.run(
+        [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", IFACE, "--out", str(out), *extra],
+        cwd=root, capture_output=True, text=True, timeout=600,
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
+    return out
+
+
+def read_log(db, path):
+    """(t, message name, decoded signals) for every frame of a candump -l log."""
+    rows = []
+    for line in path.read_text().splitlines():
+        ts, iface, frame = line.split()
+        ident, data = frame.split("#")
+        msg = db.get_message_by_frame_id(int(ident, 16))
+        rows.append((float(ts[1:-1]), msg.name, msg.decode(bytes.fromhex(data), decode_choices=False)))
+    return rows
+
+
+@needs_vcan
+def test_bench_engine_start_matches_the_offline_sim(bsg_hil, root):
+    out = run_bench(bsg_hil, root, "engine-start")
+    s = json.loads((out / "summary.json").read_text())
+    t = json.loads((out / "timing.json").read_text())
+    c = json.loads((out / "comparison.json").read_text())
+    assert s["t_750rpm_s"] is not None and s["idle_held"], s
+    assert abs(c["t_750rpm_diff_pct"]) <= 5.0, c
+    assert abs(c["start_vibration_diff_pct"]) <= 5.0, c
+    assert t["missed_deadlines"] == 0, t
+    assert t["frames_rejected"] == 0, t
+    for key in ("omega0_rad_s", "omega02_rad_s", "start_vibration_nm", "residual_vibration_nm", "realtime_factor"):
+        assert key in s
+    for f in ("trace.csv", "plot.svg", "candump.log"):
+        assert (out / f).stat().st_size > 0
+
+
+@needs_vcan
+def test_ecu_killed_mid_crank_inverter_torque_zero_within_timeout_plus_a_cycle(bsg_hil, root):
+    db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
+    out = run_bench(bsg_hil, root, "kill-ecu", "--kill-ecu-at", "0.06")
+    log = read_log(db, out / "candump.log")
+    t_last = max(t for t, name, _ in log if name == "ECU_TorqueReq")
+    before = [v for t, name, v in log if name == "INV_Status" and t_last - 0.005 < t <= t_last]
+    assert any(abs(v["ActTorque"]) > 5.0 for v in before), "the ECU was killed mid-crank, under torque"
+    after = [(t, v) for t, name, v in log if name == "INV_Status" and t > t_last]
+    t_zero = next(t for t, v in after if abs(v["ActTorque"]) <= 0.5 and v["InvState"] != 3)
+    assert t_zero - t_last <= TIMEOUT_S + CYCLE_S + 1e-4, (t_zero - t_last)
+    # and it stays zero: no torque without a request
+    assert all(abs(v["ActTorque"]) <= 0.5 for t, v in after if t >= t_zero)
+    p = json.loads((out / "plant-report.json").read_text())
+    rx = {m["message"]: m["counts"] for m in p["node"]["rx"]}
+    assert rx["ECU_TorqueReq"]["timeouts"] == 1
+
+
+@needs_vcan
+def test_plant_killed_ecu_enters_safe_state_within_the_same_bound(bsg_hil, root):
+    db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
+    out = run_bench(bsg_hil, root, "kill-plant", "--kill-plant-at", "0.06")
+    log = read_log(db, out / "candump.log")
+    t_last = max(t for t, name, _ in log if name == "INV_Status")
+    after = [(t, v) for t, name, v in log if name == "ECU_TorqueReq" and t > t_last]
+    t_safe = next(t for t, v in after if v["OpMode"] == 0 and v["Enable"] == 0 and v["TorqueReq"] == 0)
+    assert t_safe - t_last <= TIMEOUT_S + CYCLE_S + 1e-4, (t_safe - t_last)
+    assert all(v["TorqueReq"] == 0 for t, v in after if t >= t_safe), "no torque requested without feedback"
+    e = json.loads((out / "ecu-report.json").read_text())
+    assert e["states_s"]["safe-state"] > 0
+
+
+@needs_vcan
+def test_can_utils_see_replay_and_decode_the_bench_log(bsg_hil, root):
+    for tool in ("candump", "canplayer"):
+        assert shutil.which(tool), f"{tool} (can-utils) not installed"
+    # candump writes line by line; on the VM's synchronous 9p mount of target/ that is slow
+    # enough to overflow its socket, so its captures go to a local temporary directory.
+    outdir = pathlib.Path(tempfile.mkdtemp(prefix="bsg-hil-candump-"))
+    seen = outdir / "candump-live.log"
+    with open(seen, "w") as f:
+        dump = subprocess.Popen(["candump", "-L", IFACE], stdout=f)
+        time.sleep(0.2)
+        out = run_bench(bsg_hil, root, "interop")
+        time.sleep(0.2)
+        dump.terminate()
+        dump.wait()
+    ours = (out / "candump.log").read_text().splitlines()
+    live = seen.read_text().splitlines()
+    frames = lambda lines: [l.split()[2] for l in lines]
+    assert len(ours) > 1000
+    # candump saw exactly the frames the bench recorded, in the same order.
+    assert frames(live) == frames(ours)
+    # canplayer replays our log onto the second interface; candump there sees the same frames.
+    other = "vcan1"
+    replayed = outdir / "candump-replayed.log"
+    with open(replayed, "w") as f:
+        dump = subprocess.Popen(["candump", "-L", other], stdout=f)
+        time.sleep(0.2)
+        subprocess.run(["canplayer", "-I", str(out / "candump.log"), f"{other}={IFACE}"], check=True, timeout=120)
+        time.sleep(0.2)
+        dump.terminate()
+        dump.wait()
+    assert frames(replayed.read_text().splitlines()) == frames(ours)
+    # bsg-hil dbc decode and cantools agree on the log.
+    dec = subprocess.run([str(bsg_hil), "dbc", "decode", "--dbc", "dbc/bsg_p0.dbc"], cwd=root,
+                         input="\n".join(ours) + "\n", capture_output=True, text=True, check=True)
+    db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
+    ref = read_log(db, out / "candump.log")
+    got = [json.loads(l) for l in dec.stdout.splitlines()]
+    assert len(got) == len(ref)
+    for g, (t, name, v) in zip(got, ref):
+        assert g["message"] == name and abs(g["t"] - t) < 1e-6
+        for k, x in v.items():
+            assert abs(g["signals"][k] - x) < 1e-9 + 1e-9 * abs(x), (name, k)
