@@ -65,12 +65,19 @@ fn node_cycles_do_not_allocate() {
         cycle(k, &mut plant, &mut ecu, &mut link);
     }
     ARMED.with(|a| a.set(false));
-    assert_eq!(ALLOCS.load(Ordering::Relaxed), 0, "allocations in 350 cycles");
+    assert_eq!(
+        ALLOCS.load(Ordering::Relaxed),
+        0,
+        "allocations in 350 cycles"
+    );
     // The counter itself works.
     ARMED.with(|a| a.set(true));
     let v: Vec<u8> = Vec::with_capacity(16);
     ARMED.with(|a| a.set(false));
     drop(v);
     assert_eq!(ALLOCS.load(Ordering::Relaxed), 1);
-    assert!(ecu.ecu.release_time_s().is_some(), "the warm-up reached the release");
+    assert!(
+        ecu.ecu.release_time_s().is_some(),
+        "the warm-up reached the release"
+    );
 }
