@@ -1,0 +1,110 @@
+//! The nodes against a misbehaving bus: a full transmit queue (SocketCAN's ENOBUFS), a downed
+//! interface and garbage frames are counted, never fatal inside a node, and never turn into torque.
+
+use std::path::Path;
+
+use bsg_hil::bus::{Bus, BusError, Frame};
+use bsg_hil::config::{Scenario, TuningKind};
+use bsg_hil::dbc::Database;
+use bsg_hil::node::ecu::EcuNode;
+use bsg_hil::node::plant::PlantNode;
+use bsg_hil::node::Resolved;
+
+/// Fails sends by turns (queue full, down, ok) and delivers the frames it is given.
+struct Flaky {
+    n: u64,
+    inbox: Vec<Frame>,
+}
+
+impl Bus for Flaky {
+    fn send(&mut self, _f: &Frame) -> Result<(), BusError> {
+        self.n += 1;
+        match self.n % 3 {
+            0 => Err(BusError::QueueFull),
+            1 => Err(BusError::Down("vcan0: Network is down".into())),
+            _ => Ok(()),
+        }
+    }
+    fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
+        Ok(self.inbox.pop())
+    }
+}
+
+fn setup() -> (Scenario, Database, Resolved) {
+    let s = Scenario::load(Path::new("config/engine-start.toml"), &[]).unwrap();
+    let db = Database::load(&s.bus.dbc).unwrap();
+    let r = Resolved::new(&db, &s).unwrap();
+    (s, db, r)
+}
+
+#[test]
+fn send_failures_are_counted_not_fatal() {
+    let (s, db, r) = setup();
+    let mut plant = PlantNode::new(&s, &db, r, 0.0).unwrap();
+    let mut ecu = EcuNode::new(&s, &db, r, TuningKind::ActiveDamping, 0.0).unwrap();
+    let mut bus = Flaky {
+        n: 0,
+        inbox: Vec::new(),
+    };
+    for k in 0..100 {
+        let t = k as f64 * 1e-3;
+        plant.io(t, &mut bus);
+        ecu.io(t, &mut bus);
+        plant.step(1e-3);
+    }
+    let (p, e) = (plant.stats, ecu.stats);
+    let attempts = p.frames_sent
+        + p.send_queue_full
+        + p.send_errors
+        + e.frames_sent
+        + e.send_queue_full
+        + e.send_errors;
+    assert_eq!(attempts, bus.n);
+    assert!(
+        p.send_queue_full > 0 && p.send_errors > 0 && e.send_queue_full > 0 && e.send_errors > 0
+    );
+}
+
+#[test]
+fn garbage_and_unknown_frames_never_become_torque() {
+    let (s, db, r) = setup();
+    let mut plant = PlantNode::new(&s, &db, r, 0.0).unwrap();
+    let mut rng = 0x1234_5678_9ABC_DEF0u64;
+    let mut next = || {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        rng
+    };
+    for k in 0..2000 {
+        let t = k as f64 * 1e-3;
+        // Random payloads on the torque-request ID (wrong CRC with overwhelming odds), random
+        // lengths, and random unknown IDs.
+        let mut inbox = Vec::new();
+        for _ in 0..3 {
+            let len = (next() % 9) as usize;
+            let bytes: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            let id = if next() % 2 == 0 {
+                0x100
+            } else {
+                (next() as u32) & 0x7FF
+            };
+            inbox.push(Frame::new(id, false, &bytes));
+        }
+        let mut bus = Flaky { n: 2, inbox };
+        let inputs = plant.io(t, &mut bus);
+        assert!(
+            !inputs.inverter_enable && inputs.torque_request_nm == 0.0,
+            "torque from garbage at {t}"
+        );
+        plant.step(1e-3);
+    }
+    let rep = plant.report();
+    assert!(rep.unknown_ids > 0);
+    let req = rep
+        .rx
+        .iter()
+        .find(|m| m.message == "ECU_TorqueReq")
+        .unwrap();
+    assert!(req.rejected > 0 && req.counts.accepted <= req.counts.received);
+}
