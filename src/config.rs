@@ -79,6 +79,9 @@ pub struct Scenario {
     /// Real-time settings of the `plant` and `ecu` processes.
     #[serde(default)]
     pub rt: crate::rt::RtSettings,
+    /// Safety limits of the inverter state machine and the ECU's plausibility checks.
+    #[serde(default)]
+    pub safety: crate::node::safety::SafetyConfig,
 }
 
 /// How the offline simulator connects plant and ECU.
@@ -181,6 +184,8 @@ pub struct Roles {
     pub engine_state: String,
     /// Engine → ECU: engine torque (N m).
     pub engine_torque: String,
+    /// Tester → ECU: command (1 start engine, 2 re-arm, 3 stop); an event message, optional.
+    pub bench_command: String,
 }
 
 impl Default for Roles {
@@ -202,6 +207,7 @@ impl Default for Roles {
             crank_speed: r("ENG_Status.CrankSpeed"),
             engine_state: r("ENG_Status.EngState"),
             engine_torque: r("ENG_Status.EngTorque"),
+            bench_command: r("BENCH_Control.Command"),
         }
     }
 }

@@ -9,11 +9,14 @@
 //!
 //! | state | entry | exit | commands |
 //! |---|---|---|---|
-//! | `standby` | power-up | t ≥ `ecu.start.begin_s` → `cranking` | torque 0, inverter off, fuel off |
-//! | `cranking` | start request | t ≥ `release_s` and engine running → `running`; t ≥ `timeout_s` → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; torque 0 and controller held while the BSG speed feedback is invalid |
+//! | `standby` | power-up; re-arm done; Stop command | first: t ≥ `ecu.start.begin_s`; later: StartEngine command → `cranking` | torque 0, inverter standby, fuel off |
+//! | `cranking` | start | `release_s − begin_s` after the start with the engine running → `running`; `timeout_s − begin_s` after it → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; before the feedback is usable torque 0; without a fresh accepted speed this cycle the last request is held and the controller not advanced |
 //! | `running` | engine took over | — | speed control released: torque 0, inverter on, fuel on |
-//! | `start-failed` | no run by the timeout | — | torque 0, inverter off, fuel off |
-//! | `safe-state` | inverter feedback was usable, then timed out (cranking or running) | — (re-arm: safety issue) | torque 0, inverter mode off, fuel as before |
+//! | `start-failed` | no run by the timeout | StartEngine → `cranking` is not offered: Stop, then StartEngine | torque 0, inverter standby, fuel off |
+//! | `safe-state` | in cranking or running: the inverter status timed out (usable before), the BSG speed failed plausibility, or the inverter reports its fault state | ReArm command while the feedback is usable and plausible → `rearming` | torque 0, inverter mode Off, fuel as it was |
+//! | `rearming` | ReArm | after `REARM_CYCLES` cycles → `standby` | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
+//!
+//! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
 pub mod pi;
 pub mod tuning;
@@ -37,9 +40,52 @@ pub enum EcuState {
     Running,
     /// The engine did not run in time; BSG and fuel off.
     StartFailed,
-    /// Inverter feedback was lost (usable, then timed out): zero torque, inverter mode off.
+    /// Inverter feedback lost (usable, then timed out), implausible, or the inverter in fault:
+    /// zero torque, inverter mode off.
     SafeState,
+    /// Re-arm after the safe state: the inverter's re-enable sequence (mode FaultReset,
+    /// Enable 0) for a few cycles, then standby.
+    Rearming,
 }
+
+/// Why the ECU went to its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SafeReason {
+    /// The inverter status timed out.
+    FeedbackLost,
+    /// The BSG speed was implausible.
+    Implausible,
+    /// The inverter reported its fault state.
+    InverterFault,
+}
+
+/// Operator or test command (the DBC's `BENCH_Control.Command`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Command {
+    /// Start the engine (from standby).
+    StartEngine,
+    /// Leave the safe state (once feedback is valid again).
+    ReArm,
+    /// Stop: standby, no torque, no fuel.
+    Stop,
+}
+
+impl Command {
+    /// From the DBC code (1, 2, 3).
+    pub fn from_code(c: f64) -> Option<Command> {
+        match c as i64 {
+            1 => Some(Command::StartEngine),
+            2 => Some(Command::ReArm),
+            3 => Some(Command::Stop),
+            _ => None,
+        }
+    }
+}
+
+/// Cycles of the re-enable sequence sent while re-arming (the inverter needs
+/// `safety.reset_frames`, default 3; two more for margin).
+pub const REARM_CYCLES: u32 = 5;
 
 impl EcuState {
     /// Numeric code for traces.
@@ -50,6 +96,7 @@ impl EcuState {
             EcuState::Running => 2,
             EcuState::StartFailed => 3,
             EcuState::SafeState => 4,
+            EcuState::Rearming => 5,
         }
     }
 }
@@ -63,9 +110,33 @@ pub struct EcuInputs {
     pub crank_speed_rad_s: f64,
     /// The engine reports that it runs.
     pub engine_running: bool,
-    /// The BSG speed is from a valid, fresh inverter status. When false the ECU requests zero
-    /// torque and does not advance its speed controller.
+    /// The inverter status is usable (qualified, last accepted frame within the timeout).
     pub feedback_valid: bool,
+    /// A new accepted inverter status arrived since the last ECU cycle. Without one the speed
+    /// controller is not advanced and the last request is held.
+    pub feedback_fresh: bool,
+    /// The BSG speed passed the plausibility checks.
+    pub feedback_plausible: bool,
+    /// The inverter reports its fault state.
+    pub inverter_fault: bool,
+    /// A command received this cycle.
+    pub command: Option<Command>,
+}
+
+impl EcuInputs {
+    /// Inputs with fresh, valid, plausible feedback and no command.
+    pub fn fresh(bsg_speed_rad_s: f64, crank_speed_rad_s: f64, engine_running: bool) -> Self {
+        EcuInputs {
+            bsg_speed_rad_s,
+            crank_speed_rad_s,
+            engine_running,
+            feedback_valid: true,
+            feedback_fresh: true,
+            feedback_plausible: true,
+            inverter_fault: false,
+            command: None,
+        }
+    }
 }
 
 /// What the ECU sends.
@@ -98,12 +169,19 @@ pub struct Ecu {
     begin_s: f64,
     crank_ref_rad_s: f64,
     ramp_rad_s2: f64,
-    release_s: f64,
-    timeout_s: f64,
     ref_rad_s: f64,
     release_time_s: Option<f64>,
     feedback_seen: bool,
-    fuel_before_safe: bool,
+    fuel_on: bool,
+    started_once: bool,
+    crank_t0: f64,
+    release_after_s: f64,
+    timeout_after_s: f64,
+    held_torque_nm: f64,
+    held_cycles: u64,
+    rearm_left: u32,
+    safe_reason: Option<SafeReason>,
+    safe_entries: u64,
 }
 
 impl Ecu {
@@ -123,12 +201,19 @@ impl Ecu {
             begin_s: s.ecu.start.begin_s,
             crank_ref_rad_s: crate::rpm_to_rad_s(s.ecu.start.crank_speed_rpm) * ratio,
             ramp_rad_s2: crate::rpm_to_rad_s(s.ecu.start.reference_ramp_rpm_s) * ratio,
-            release_s: s.ecu.start.release_s,
-            timeout_s: s.ecu.start.timeout_s,
             ref_rad_s: 0.0,
             release_time_s: None,
             feedback_seen: false,
-            fuel_before_safe: false,
+            fuel_on: false,
+            started_once: false,
+            crank_t0: s.ecu.start.begin_s,
+            release_after_s: s.ecu.start.release_s - s.ecu.start.begin_s,
+            timeout_after_s: s.ecu.start.timeout_s - s.ecu.start.begin_s,
+            held_torque_nm: 0.0,
+            held_cycles: 0,
+            rearm_left: 0,
+            safe_reason: None,
+            safe_entries: 0,
         })
     }
 
@@ -151,25 +236,51 @@ impl Ecu {
     pub fn step(&mut self, inp: &EcuInputs, dt_s: f64) -> EcuOutputs {
         let t = self.t_s;
         self.t_s += dt_s;
-        let lost = self.feedback_seen && !inp.feedback_valid;
+        let trouble = if self.feedback_seen && !inp.feedback_valid {
+            Some(SafeReason::FeedbackLost)
+        } else if inp.feedback_valid && inp.inverter_fault {
+            Some(SafeReason::InverterFault)
+        } else if !inp.feedback_plausible {
+            Some(SafeReason::Implausible)
+        } else {
+            None
+        };
         self.feedback_seen |= inp.feedback_valid;
-        self.state = match self.state {
-            EcuState::Cranking | EcuState::Running if lost => {
-                self.fuel_before_safe = true;
+        self.state = match (self.state, trouble, inp.command) {
+            (EcuState::Cranking | EcuState::Running, Some(reason), _) => {
                 self.ctl.reset();
+                self.safe_reason = Some(reason);
+                self.safe_entries += 1;
                 EcuState::SafeState
             }
-            EcuState::Standby if t >= self.begin_s => EcuState::Cranking,
-            EcuState::Cranking if t >= self.release_s && inp.engine_running => {
+            (_, _, Some(Command::Stop)) => {
+                self.ctl.reset();
+                EcuState::Standby
+            }
+            (EcuState::SafeState, None, Some(Command::ReArm)) if inp.feedback_valid => {
+                self.rearm_left = REARM_CYCLES;
+                EcuState::Rearming
+            }
+            (EcuState::Rearming, _, _) if self.rearm_left == 0 => {
+                self.safe_reason = None;
+                EcuState::Standby
+            }
+            (EcuState::Standby, None, Some(Command::StartEngine)) => self.begin_crank(t),
+            (EcuState::Standby, None, _) if !self.started_once && t >= self.begin_s => {
+                self.begin_crank(t)
+            }
+            (EcuState::Cranking, _, _)
+                if t - self.crank_t0 >= self.release_after_s && inp.engine_running =>
+            {
                 self.release_time_s = Some(t);
                 self.ctl.reset();
                 EcuState::Running
             }
-            EcuState::Cranking if t >= self.timeout_s => {
+            (EcuState::Cranking, _, _) if t - self.crank_t0 >= self.timeout_after_s => {
                 self.ctl.reset();
                 EcuState::StartFailed
             }
-            s => s,
+            (s, _, _) => s,
         };
         let mut out = EcuOutputs {
             torque_request_nm: 0.0,
@@ -181,18 +292,30 @@ impl Ecu {
         };
         match self.state {
             EcuState::Standby | EcuState::StartFailed => {}
-            EcuState::SafeState => {
-                out.fuel_enable = self.fuel_before_safe;
+            EcuState::SafeState => out.fuel_enable = self.fuel_on,
+            EcuState::Rearming => {
+                out.fuel_enable = self.fuel_on;
+                self.rearm_left = self.rearm_left.saturating_sub(1);
             }
             EcuState::Running => {
                 out.inverter_enable = true;
                 out.fuel_enable = true;
             }
             EcuState::Cranking if !inp.feedback_valid => {
-                // Never a torque from stale or rejected feedback: zero, controller held.
+                // Not yet usable (start-up): no torque, controller not advanced.
                 out.inverter_enable = true;
                 out.fuel_enable = true;
                 out.speed_ref_rad_s = self.ref_rad_s;
+                self.held_torque_nm = 0.0;
+            }
+            EcuState::Cranking if !inp.feedback_fresh => {
+                // No new accepted speed since the last cycle (lost, late or rejected frame): hold
+                // the last request, computed from valid feedback; compute nothing from stale data.
+                out.torque_request_nm = self.held_torque_nm;
+                out.inverter_enable = true;
+                out.fuel_enable = true;
+                out.speed_ref_rad_s = self.ref_rad_s;
+                self.held_cycles += 1;
             }
             EcuState::Cranking => {
                 self.ref_rad_s = if self.ramp_rad_s2 > 0.0 {
@@ -208,9 +331,38 @@ impl Ecu {
                 out.inverter_enable = true;
                 out.fuel_enable = true;
                 out.speed_ref_rad_s = self.ref_rad_s;
+                self.held_torque_nm = c.torque_nm;
             }
         }
+        if out.fuel_enable {
+            self.fuel_on = true;
+        } else if matches!(self.state, EcuState::Standby | EcuState::StartFailed) {
+            self.fuel_on = false;
+        }
         out
+    }
+
+    fn begin_crank(&mut self, t: f64) -> EcuState {
+        self.started_once = true;
+        self.crank_t0 = t;
+        self.ref_rad_s = 0.0;
+        self.ctl.reset();
+        EcuState::Cranking
+    }
+
+    /// Why the ECU is (or last was) in its safe state.
+    pub fn safe_reason(&self) -> Option<SafeReason> {
+        self.safe_reason
+    }
+
+    /// Times the safe state was entered.
+    pub fn safe_entries(&self) -> u64 {
+        self.safe_entries
+    }
+
+    /// Cycles in which the last request was held for want of a fresh speed.
+    pub fn held_cycles(&self) -> u64 {
+        self.held_cycles
     }
 
     /// Belt ratio the ECU assumes.

@@ -9,13 +9,14 @@
 
 use serde::Serialize;
 
-use super::{eng_state, op_mode, Resolved, Role};
+use super::safety::{Implausible, SpeedPlausibility};
+use super::{eng_state, inv_state, op_mode, Resolved, Role};
 use crate::bus::{Bus, BusError, Frame};
 use crate::config::{Scenario, TuningKind};
-use crate::dbc::monitor::{MessageReport, Monitor};
+use crate::dbc::monitor::{MessageReport, Monitor, Verdict};
 use crate::dbc::tx::{TxReport, TxScheduler};
 use crate::dbc::Database;
-use crate::ecu::{Ecu, EcuInputs, EcuOutputs};
+use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, SafeReason};
 
 /// Counters of the ECU node.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -34,6 +35,10 @@ pub struct EcuNodeStats {
     pub recv_errors: u64,
     /// Values clamped into a signal's range before encoding.
     pub values_clamped: u64,
+    /// Accepted speed frames that failed the plausibility checks.
+    pub implausible: u64,
+    /// Commands received (BENCH_Control).
+    pub commands: u64,
 }
 
 /// Report of the node for JSON.
@@ -47,6 +52,14 @@ pub struct EcuNodeReport {
     pub unknown_ids: u64,
     /// Per transmitted message.
     pub tx: Vec<TxReport>,
+    /// Times the safe state was entered.
+    pub safe_entries: u64,
+    /// The last reason for it.
+    pub safe_reason: Option<SafeReason>,
+    /// The last plausibility failure.
+    pub last_implausible: Option<Implausible>,
+    /// Cycles in which the last request was held for want of a fresh speed.
+    pub held_cycles: u64,
 }
 
 /// The ECU node.
@@ -63,6 +76,9 @@ pub struct EcuNode {
     tol_s: f64,
     last: Option<EcuOutputs>,
     feedback_valid: bool,
+    plaus: SpeedPlausibility,
+    last_implausible: Option<Implausible>,
+    command_role: Option<Role>,
     /// Counters.
     pub stats: EcuNodeStats,
 }
@@ -97,6 +113,12 @@ impl EcuNode {
             tol_s: 0.25 / s.sim.substep_hz,
             last: None,
             feedback_valid: false,
+            plaus: SpeedPlausibility::new(s.safety),
+            last_implausible: None,
+            command_role: db
+                .resolve(&s.bus.roles.bench_command)
+                .ok()
+                .map(|(msg, sig)| Role { msg, sig }),
             stats: EcuNodeStats::default(),
         })
     }
@@ -108,10 +130,27 @@ impl EcuNode {
     /// One ECU cycle at `t_s`: receive, compute, send what is due.
     pub fn io(&mut self, t_s: f64, bus: &mut impl Bus) -> EcuOutputs {
         self.stats.io_steps += 1;
+        let r = self.roles;
+        let accepted_before = self.mon.counts(r.bsg_speed.msg).accepted;
+        let mut command = None;
+        let mut implausible = None;
         loop {
             match bus.try_recv() {
                 Ok(Some(f)) => {
-                    self.mon.on_frame(t_s, f.id, f.extended, f.payload());
+                    let v = self.mon.on_frame(t_s, f.id, f.extended, f.payload());
+                    let mi = self.mon.db().by_id(f.id, f.extended).map(|x| x.0);
+                    if v == Verdict::Accepted && mi == Some(r.bsg_speed.msg) {
+                        let torque = self.value(r.bsg_torque);
+                        if let Some(why) = self.plaus.check(t_s, self.value(r.bsg_speed), torque) {
+                            implausible = Some(why);
+                        }
+                    }
+                    if v == Verdict::Accepted && mi == self.command_role.map(|c| c.msg) {
+                        command = self
+                            .command_role
+                            .and_then(|c| Command::from_code(self.value(c)));
+                        self.stats.commands += 1;
+                    }
                 }
                 Ok(None) => break,
                 Err(_) => {
@@ -121,7 +160,11 @@ impl EcuNode {
             }
         }
         self.mon.poll(t_s);
-        let r = self.roles;
+        if let Some(why) = implausible {
+            self.stats.implausible += 1;
+            self.last_implausible = Some(why);
+        }
+        let feedback_fresh = self.mon.counts(r.bsg_speed.msg).accepted > accepted_before;
         let feedback_valid = self.mon.usable(r.bsg_speed.msg, t_s);
         let engine_valid =
             self.mon.usable(r.crank_speed.msg, t_s) && self.mon.usable(r.engine_state.msg, t_s);
@@ -134,6 +177,10 @@ impl EcuNode {
             crank_speed_rad_s: crate::rpm_to_rad_s(self.value(r.crank_speed)),
             engine_running: engine_valid && self.value(r.engine_state) == eng_state::RUNNING,
             feedback_valid,
+            feedback_fresh,
+            feedback_plausible: implausible.is_none(),
+            inverter_fault: feedback_valid && self.value(r.inverter_state) == inv_state::FAULT,
+            command,
         };
         let out = self.ecu.step(&inp, self.cycle_s);
         self.last = Some(out);
@@ -145,6 +192,8 @@ impl EcuNode {
         let r = self.roles;
         let mode = if out.state == crate::ecu::EcuState::SafeState {
             op_mode::OFF
+        } else if out.state == crate::ecu::EcuState::Rearming {
+            op_mode::FAULT_RESET
         } else if out.inverter_enable {
             op_mode::TORQUE_CONTROL
         } else {
@@ -210,6 +259,10 @@ impl EcuNode {
             rx: self.mon.report(),
             unknown_ids: self.mon.unknown_ids,
             tx: self.tx.report(),
+            safe_entries: self.ecu.safe_entries(),
+            safe_reason: self.ecu.safe_reason(),
+            last_implausible: self.last_implausible,
+            held_cycles: self.ecu.held_cycles(),
         }
     }
 }

@@ -11,6 +11,7 @@
 
 pub mod ecu;
 pub mod plant;
+pub mod safety;
 
 use crate::config::{Roles, Scenario};
 use crate::dbc::Database;

@@ -4,19 +4,21 @@
 //! inputs from valid requests only, then send the status frames that are due (describing the
 //! state at t). The physics then advances with those inputs until the next I/O step.
 //!
-//! Inverter reaction (until the fault state machine of the safety issue): torque is applied only
-//! while the torque-request message is usable (see [`crate::dbc::monitor`]: valid once, last
-//! accepted frame younger than the DBC timeout), its mode is TorqueControl and Enable is set;
-//! otherwise the request is zero. So a lost or rejected request frame changes nothing until the
-//! timeout; at the first I/O step at or after it, a torque-controlling inverter blocks its power
-//! stage (torque zero at once) and the status frame sent in that step shows it: zero torque within
-//! the DBC timeout plus one cycle of the last request frame. State reported: TorqueControl, Ready (valid requests, no
+//! Inverter reaction: the state machine of [`super::safety`]. Torque is applied only in torque
+//! control, i.e. while the torque-request message is usable (see [`crate::dbc::monitor`]: valid
+//! once, last accepted frame younger than the DBC timeout), its mode is TorqueControl and Enable
+//! is set. A lost or rejected request frame changes nothing until the timeout; at the first I/O
+//! step at or after it, a torque-controlling inverter latches its fault, blocks its power stage
+//! (torque zero at once) and the status frame sent in that step shows it: zero torque within the
+//! DBC timeout plus one cycle of the last request frame, and no torque again until the ECU sends
+//! the re-enable sequence. State reported: TorqueControl, Ready (valid requests, no
 //! torque enabled) or Disabled (no valid request); fault bit 0 = request timed out, bit 1 = last
 //! request frame rejected. The engine keeps its last valid fuel command.
 
 use serde::Serialize;
 
-use super::{eng_state, inv_state, op_mode, Resolved, Role};
+use super::safety::{self, InverterSm, InverterView};
+use super::{eng_state, inv_state, Resolved, Role};
 use crate::bus::{Bus, BusError, Frame};
 use crate::config::Scenario;
 use crate::dbc::monitor::{MessageReport, Monitor};
@@ -77,6 +79,7 @@ pub struct PlantNode {
     inputs: PlantInputs,
     state_code: f64,
     fault_bits: f64,
+    sm: InverterSm,
     frame: Frame,
     tol_s: f64,
     /// Counters.
@@ -105,6 +108,7 @@ impl PlantNode {
             inputs: PlantInputs::default(),
             state_code: inv_state::INIT,
             fault_bits: 0.0,
+            sm: InverterSm::new(s.safety),
             frame: Frame::new(0, false, &[]),
             tol_s: 0.25 / s.sim.substep_hz,
             stats: PlantNodeStats::default(),
@@ -140,26 +144,6 @@ impl PlantNode {
         let req_ok = self.usable(r.torque_request, t_s)
             && self.usable(r.inverter_mode, t_s)
             && self.usable(r.inverter_enable, t_s);
-        let torque_mode = self.value(r.inverter_mode) == op_mode::TORQUE_CONTROL
-            && self.value(r.inverter_enable) >= 0.5;
-        let (request, enable, state) = if req_ok && torque_mode {
-            (
-                self.value(r.torque_request),
-                true,
-                inv_state::TORQUE_CONTROL,
-            )
-        } else if req_ok {
-            (0.0, false, inv_state::READY)
-        } else {
-            self.stats.request_invalid_steps += 1;
-            if self.state_code == inv_state::TORQUE_CONTROL {
-                // Fault reaction: block the power stage, torque zero now (not through T_m), so the
-                // status sent below already shows it.
-                self.plant.inhibit_torque();
-                self.stats.torque_inhibits += 1;
-            }
-            (0.0, false, inv_state::DISABLED)
-        };
         let timed_out = self
             .mon
             .age_s(r.torque_request.msg, t_s)
@@ -168,7 +152,31 @@ impl PlantNode {
         let last_rejected = !self.mon.valid(r.torque_request.msg, t_s)
             && !timed_out
             && self.mon.counts(r.torque_request.msg).received > 0;
-        self.fault_bits = f64::from(u8::from(timed_out) | (u8::from(last_rejected) << 1));
+        let view = InverterView {
+            usable: req_ok,
+            timed_out,
+            last_rejected,
+            mode: self.value(r.inverter_mode),
+            enable: self.value(r.inverter_enable) >= 0.5,
+            torque_nm: self.value(r.torque_request),
+            speed_rpm: crate::rad_s_to_rpm(self.plant.state().omega_bsg_rad_s),
+        };
+        let act = self.sm.step(&view);
+        if act.block {
+            // Fault reaction: block the power stage, torque zero now (not through T_m), so the
+            // status sent below already shows it.
+            self.plant.inhibit_torque();
+            self.stats.torque_inhibits += 1;
+        }
+        if !req_ok {
+            self.stats.request_invalid_steps += 1;
+        }
+        let (request, enable, state) = (
+            act.torque_nm,
+            act.state == safety::state::TORQUE_CONTROL,
+            f64::from(act.state),
+        );
+        self.fault_bits = f64::from(act.fault_bits);
         self.state_code = state;
         self.inputs.torque_request_nm = request;
         self.inputs.inverter_enable = enable;

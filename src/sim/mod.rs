@@ -280,12 +280,11 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
             let wall = Instant::now();
             for tick in 0..n_ticks {
                 if tick % ecu_every == 0 {
-                    let inp = EcuInputs {
-                        bsg_speed_rad_s: po.reported_bsg_speed_rad_s,
-                        crank_speed_rad_s: po.omega_ice_rad_s,
-                        engine_running: po.engine_state == Some(EngineState::Running),
-                        feedback_valid: true,
-                    };
+                    let inp = EcuInputs::fresh(
+                        po.reported_bsg_speed_rad_s,
+                        po.omega_ice_rad_s,
+                        po.engine_state == Some(EngineState::Running),
+                    );
                     let out = ecu.step(&inp, s.ecu.cycle_s);
                     let cmd = PlantInputs {
                         torque_request_nm: out.torque_request_nm,
