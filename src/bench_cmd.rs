@@ -37,9 +37,12 @@ pub struct BenchArgs {
     /// Output directory.
     #[arg(long, default_value = "target/bench")]
     pub out: PathBuf,
-    /// CAN interface.
+    /// CAN interface (the ECU's; the plant's too unless --plant-iface).
     #[arg(long, default_value = "vcan0")]
     pub iface: String,
+    /// The plant's CAN interface, when a gateway (the fault injector) sits between the two.
+    #[arg(long)]
+    pub plant_iface: Option<String>,
     /// SIGKILL the ECU process this long after the start.
     #[arg(long, value_name = "S")]
     pub kill_ecu_at: Option<f64>,
@@ -57,9 +60,11 @@ pub struct BenchArgs {
 struct Recorder {
     stop: Arc<AtomicBool>,
     handle: std::thread::JoinHandle<anyhow::Result<Vec<(f64, Frame)>>>,
+    iface: String,
 }
 
 fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
+    let name = iface.to_string();
     let bus = SocketCanBus::open(iface).map_err(|e| anyhow::anyhow!("recorder on {iface}: {e}"))?;
     let sock = bus.socket();
     sock.set_nonblocking(false)?;
@@ -68,7 +73,7 @@ fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
     let stop = Arc::new(AtomicBool::new(false));
     let stop2 = stop.clone();
     let handle = std::thread::Builder::new()
-        .name("recorder".into())
+        .name(format!("recorder-{name}"))
         .spawn(move || {
             let mut log = Vec::with_capacity(1 << 16);
             let sock = bus.socket();
@@ -94,17 +99,25 @@ fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
             }
             Ok(log)
         })?;
-    Ok(Recorder { stop, handle })
+    Ok(Recorder {
+        stop,
+        handle,
+        iface: name,
+    })
 }
 
 fn spawn(kind: &str, a: &BenchArgs, extra: &[String]) -> anyhow::Result<Child> {
     let exe = std::env::current_exe()?;
     let mut c = Command::new(exe);
+    let iface = match (kind, &a.plant_iface) {
+        ("plant", Some(p)) => p,
+        _ => &a.iface,
+    };
     c.arg(kind)
         .arg("--config")
         .arg(&a.scenario)
         .arg("--iface")
-        .arg(&a.iface)
+        .arg(iface)
         .arg("--out")
         .arg(&a.out)
         .arg("--start-from-stdin")
@@ -194,6 +207,9 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         )));
     }
     crate::hil_cmd::check_iface(&a.iface)?;
+    if let Some(p) = &a.plant_iface {
+        crate::hil_cmd::check_iface(p)?;
+    }
     std::fs::create_dir_all(&a.out)?;
     for f in [
         "plant-report.json",
@@ -203,7 +219,10 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
     ] {
         let _ = std::fs::remove_file(a.out.join(f));
     }
-    let rec = start_recorder(&a.iface)?;
+    let mut recs = vec![start_recorder(&a.iface)?];
+    if let Some(p) = a.plant_iface.as_ref().filter(|p| **p != a.iface) {
+        recs.push(start_recorder(p)?);
+    }
     let tuning_arg = vec!["--tuning".to_string(), kind.as_str().to_string()];
     let mut plant = spawn("plant", &a, &[])?;
     let mut ecu = spawn("ecu", &a, &tuning_arg)?;
@@ -236,19 +255,27 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         let _ = k.join();
     }
     std::thread::sleep(Duration::from_millis(100));
-    rec.stop.store(true, Ordering::Relaxed);
-    let log = rec
-        .handle
-        .join()
-        .map_err(|_| anyhow::anyhow!("recorder panicked"))??;
+    let mut log: Vec<(f64, String, Frame)> = Vec::new();
+    for rec in &recs {
+        rec.stop.store(true, Ordering::Relaxed);
+    }
+    for rec in recs {
+        let iface = rec.iface.clone();
+        let part = rec
+            .handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("recorder panicked"))??;
+        log.extend(part.into_iter().map(|(t, f)| (t, iface.clone(), f)));
+    }
+    log.sort_by(|x, y| x.0.total_cmp(&y.0));
     let wall_s = (wall0.elapsed().as_secs_f64() - a.start_delay_s).max(0.0);
 
     // The bus log, candump -l format.
     let log_path = a.out.join("candump.log");
     {
         let mut w = std::io::BufWriter::new(std::fs::File::create(&log_path)?);
-        for (t, f) in &log {
-            writeln!(w, "{}", candump::format_log_line(*t, &a.iface, f))?;
+        for (t, iface, f) in &log {
+            writeln!(w, "{}", candump::format_log_line(*t, iface, f))?;
         }
         w.flush()?;
     }

@@ -261,10 +261,7 @@ impl Ecu {
                 self.rearm_left = REARM_CYCLES;
                 EcuState::Rearming
             }
-            (EcuState::Rearming, _, _) if self.rearm_left == 0 => {
-                self.safe_reason = None;
-                EcuState::Standby
-            }
+            (EcuState::Rearming, _, _) if self.rearm_left == 0 => EcuState::Standby,
             (EcuState::Standby, None, Some(Command::StartEngine)) => self.begin_crank(t),
             (EcuState::Standby, None, _) if !self.started_once && t >= self.begin_s => {
                 self.begin_crank(t)
@@ -350,7 +347,7 @@ impl Ecu {
         EcuState::Cranking
     }
 
-    /// Why the ECU is (or last was) in its safe state.
+    /// Why the ECU last went to its safe state (kept after a re-arm, for the report).
     pub fn safe_reason(&self) -> Option<SafeReason> {
         self.safe_reason
     }

@@ -56,8 +56,8 @@ pub struct EcuNodeReport {
     pub safe_entries: u64,
     /// The last reason for it.
     pub safe_reason: Option<SafeReason>,
-    /// The last plausibility failure.
-    pub last_implausible: Option<Implausible>,
+    /// The first plausibility failure.
+    pub first_implausible: Option<Implausible>,
     /// Cycles in which the last request was held for want of a fresh speed.
     pub held_cycles: u64,
 }
@@ -77,7 +77,7 @@ pub struct EcuNode {
     last: Option<EcuOutputs>,
     feedback_valid: bool,
     plaus: SpeedPlausibility,
-    last_implausible: Option<Implausible>,
+    first_implausible: Option<Implausible>,
     command_role: Option<Role>,
     /// Counters.
     pub stats: EcuNodeStats,
@@ -114,7 +114,7 @@ impl EcuNode {
             last: None,
             feedback_valid: false,
             plaus: SpeedPlausibility::new(s.safety),
-            last_implausible: None,
+            first_implausible: None,
             command_role: db
                 .resolve(&s.bus.roles.bench_command)
                 .ok()
@@ -162,7 +162,7 @@ impl EcuNode {
         self.mon.poll(t_s);
         if let Some(why) = implausible {
             self.stats.implausible += 1;
-            self.last_implausible = Some(why);
+            self.first_implausible.get_or_insert(why);
         }
         let feedback_fresh = self.mon.counts(r.bsg_speed.msg).accepted > accepted_before;
         let feedback_valid = self.mon.usable(r.bsg_speed.msg, t_s);
@@ -261,7 +261,7 @@ impl EcuNode {
             tx: self.tx.report(),
             safe_entries: self.ecu.safe_entries(),
             safe_reason: self.ecu.safe_reason(),
-            last_implausible: self.last_implausible,
+            first_implausible: self.first_implausible,
             held_cycles: self.ecu.held_cycles(),
         }
     }

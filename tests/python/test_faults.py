@@ -1,0 +1,260 @@
+"""Fault campaigns through the python-can gateway (marked `vcan`: run in tools/vcan-vm).
+
+Topology: ECU on vcan0, plant on vcan1, `bsghil_tools.gateway` forwarding between them and
+applying the scenario in tests/faults/<name>.toml. Each test asserts the reaction from the
+processes' JSON reports and from the recorded bus log (cantools decodes it), and that every
+rejection the processes counted is explained by a fault the gateway logged (no unexplained
+rejection, none missed).
+
+Counter arithmetic with the default max_delta_counter = 1: a frame whose counter cannot be
+trusted (bad CRC, wrong DLC) or that is lost leaves a gap, so the next good frame is rejected as a
+counter jump too; a jumped counter makes the monitor resync to it, so the next good frame jumps
+back (a second rejection); an out-of-range value has a good counter (no consequence).
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+
+import cantools
+import pytest
+
+IFACE_A = os.environ.get("BSG_HIL_VCAN", "")
+IFACE_B = "vcan1"
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(
+        not IFACE_A or not os.path.exists(f"/sys/class/net/{IFACE_A}") or not os.path.exists(f"/sys/class/net/{IFACE_B}"),
+        reason="needs vcan0 and vcan1: run tools/vcan-vm tools/test-can",
+    ),
+]
+
+TIMEOUT_S = 0.005
+CYCLE_S = 0.001
+RESULTS = []
+
+
+def run_scenario(bsg_hil, root, name):
+    out = root / "target" / "can-tests" / "faults" / name
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    scenario = root / "tests" / "faults" / f"{name}.toml" if name != "passthrough" else None
+    if scenario is None:
+        scenario = out / "none.toml"
+        scenario.write_text("")
+    gw = subprocess.Popen(
+        [sys.executable, "-m", "bsghil_tools.gateway", "--a", IFACE_A, "--b", IFACE_B, "--dbc", "dbc/bsg_p0.dbc",
+         "--scenario", str(scenario), "--log", str(out / "faults.jsonl"), "--duration-s", "600"],
+        cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
+    bench = subprocess.run(
+        [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", IFACE_A, "--plant-iface", IFACE_B,
+         "--out", str(out), "--set", "bus.ecu_phase_s=0.0005"],
+        cwd=root, capture_output=True, text=True, timeout=600,
+    )
+    gw.send_signal(signal.SIGINT)
+    gw.wait(timeout=30)
+    assert bench.returncode == 0, bench.stdout + bench.stderr
+    faults = [json.loads(l) for l in (out / "faults.jsonl").read_text().splitlines()]
+    plant = json.loads((out / "plant-report.json").read_text())
+    ecu = json.loads((out / "ecu-report.json").read_text())
+    summary = json.loads((out / "summary.json").read_text())
+    db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
+    log = []
+    for line in (out / "candump.log").read_text().splitlines():
+        ts, iface, frame = line.split()
+        ident, data = frame.split("#")
+        try:
+            m = db.get_message_by_frame_id(int(ident, 16))
+            v = m.decode(bytes.fromhex(data), decode_choices=False) if len(data) // 2 == m.length else None
+        except (KeyError, ValueError, cantools.database.errors.DecodeError):
+            m, v = None, None
+        log.append((float(ts[1:-1]), iface, m.name if m else ident, v))
+    return dict(out=out, faults=faults, plant=plant, ecu=ecu, summary=summary, log=log)
+
+
+def assert_spoof_not_applied(r):
+    """From the first spoofed frame to 20 ms after the last, the inverter's torque stays what the
+    genuine requests ask (about 10 N m while the speed controller holds 800 rpm), never the
+    spoof's 60 N m."""
+    b = [(t, v) for t, i, n, v in r["log"] if i == IFACE_B and n == "INV_Status" and v]
+    t0 = min(t for t, v in b)
+    t1, t2 = t0 + r["faults"][0]["t"], t0 + r["faults"][-1]["t"] + 0.02
+    window = [v["ActTorque"] for t, v in b if t1 <= t <= t2]
+    assert window and all(abs(x - 60) > 20 for x in window), window
+    assert r["ecu"]["node"]["safe_entries"] == 0
+
+
+def rx(report, message):
+    for m in report["node"]["rx"]:
+        if m["message"] == message:
+            return m["counts"]
+    return {}
+
+
+def rejected(report):
+    return sum(m["rejected"] for m in report["node"]["rx"])
+
+
+def note(name, fault, injected, detected, reaction_ms, ok):
+    RESULTS.append((name, fault, injected, detected, reaction_ms, ok))
+
+
+def safe_reaction_s(r, t_fault):
+    """Time from the last inverter status the ECU saw before t_fault + ... to its first safe request."""
+    a = [(t, n, v) for t, i, n, v in r["log"] if i == IFACE_A]
+    t_first = min(t for t, n, v in a)
+    t_abs = t_first + t_fault
+    last_status = max(t for t, n, v in a if n == "INV_Status" and t <= t_abs + 1e-4)
+    t_safe = next(t for t, n, v in a if n == "ECU_TorqueReq" and t > last_status and v and v["OpMode"] == 0)
+    return last_status, t_safe
+
+
+@pytest.fixture(scope="module")
+def runs(bsg_hil, root):
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run_scenario(bsg_hil, root, name)
+        return cache[name]
+
+    return get
+
+
+def test_passthrough_adds_no_rejection(runs):
+    r = runs("passthrough")
+    assert r["faults"] == []
+    assert rejected(r["plant"]) == 0 and rejected(r["ecu"]) == 0
+    assert r["ecu"]["node"]["safe_entries"] == 0, "the gateway itself must not starve the ECU"
+    assert r["summary"]["idle_held"] and r["summary"]["t_750rpm_s"] is not None
+    note("passthrough", "none", 0, 0, None, True)
+
+
+def test_single_drop_of_the_speed_frame_is_counted_and_nothing_else(runs):
+    r = runs("single-drop-speed")
+    assert len(r["faults"]) == 1
+    c = rx(r["ecu"], "INV_Status")
+    assert c["counter_jump"] == 1 and rejected(r["ecu"]) == 1 and rejected(r["plant"]) == 0
+    assert r["ecu"]["node"]["safe_entries"] == 0
+    assert r["summary"]["idle_held"]
+    note("single drop INV_Status", "drop", 1, c["counter_jump"], None, True)
+
+
+def test_burst_drop_beyond_the_timeout_safe_state_then_re_arm(runs):
+    r = runs("burst-drop-speed")
+    drops = [f for f in r["faults"] if f["kind"] == "drop"]
+    assert len(drops) >= 15
+    e = r["ecu"]
+    assert e["node"]["safe_entries"] == 1 and e["node"]["safe_reason"] == "feedback-lost"
+    assert rx(e, "INV_Status")["timeouts"] == 1
+    last, t_safe = safe_reaction_s(r, drops[0]["t"])
+    assert t_safe - last <= TIMEOUT_S + CYCLE_S + 1e-4, t_safe - last
+    # No torque requested while the feedback is invalid: every request after the last status
+    # and before the re-arm is zero.
+    a = [(t, n, v) for t, i, n, v in r["log"] if i == IFACE_A]
+    t0 = min(t for t, n, v in a)
+    rearm = next(f["t"] for f in r["faults"] if f["kind"] == "inject")
+    assert all(v["TorqueReq"] == 0 for t, n, v in a if n == "ECU_TorqueReq" and t_safe <= t < t0 + rearm)
+    # Re-armed (FaultReset sent), then cranking again after StartEngine.
+    assert e["states_s"]["rearming"] > 0
+    start2 = t0 + [f["t"] for f in r["faults"] if f["kind"] == "inject"][1]
+    assert any(v["OpMode"] == 2 and v["TorqueReq"] != 0 for t, n, v in a if n == "ECU_TorqueReq" and t > start2)
+    # The only rejection: the first status after the gap (its counter skipped 20 values).
+    assert rejected(e) <= 1 and rejected(r["plant"]) == 0
+    note("burst drop INV_Status (20 ms)", "drop", len(drops), "timeout", round(1e3 * (t_safe - last), 2), True)
+
+
+def test_delay_beyond_the_timeout_safe_state(runs):
+    r = runs("delay-speed")
+    e = r["ecu"]
+    assert e["node"]["safe_entries"] >= 1 and e["node"]["safe_reason"] == "feedback-lost"
+    assert rx(e, "INV_Status")["timeouts"] >= 1
+    last, t_safe = safe_reaction_s(r, r["faults"][0]["t"])
+    assert t_safe - last <= TIMEOUT_S + CYCLE_S + 1e-4
+    note("delay INV_Status 8 ms", "delay", len(r["faults"]), "timeout", round(1e3 * (t_safe - last), 2), True)
+
+
+def test_repeated_counter_rejected(runs):
+    r = runs("repeated-counter")
+    n = len(r["faults"])
+    c = rx(r["ecu"], "INV_Status")
+    # n frames with one counter: n-1 repeats, then the next good frame jumps back into sequence.
+    assert (c["counter_repeat"], c["counter_jump"]) == (n - 1, 1)
+    assert rejected(r["ecu"]) == n and rejected(r["plant"]) == 0
+    assert r["ecu"]["node"]["safe_entries"] == 0
+    note("repeated counter INV_Status", "counter_freeze", n, c["counter_repeat"] + c["counter_jump"], None, True)
+
+
+def test_counter_jump_rejected(runs):
+    r = runs("counter-jump")
+    c = rx(r["plant"], "ECU_TorqueReq")
+    assert len(r["faults"]) == 1 and c["counter_jump"] == 2 and rejected(r["plant"]) == 2
+    note("counter jump ECU_TorqueReq", "counter_jump", 1, c["counter_jump"], None, True)
+
+
+def test_bad_crc_rejected(runs):
+    r = runs("bad-crc")
+    c = rx(r["plant"], "ECU_TorqueReq")
+    assert len(r["faults"]) == 1 and c["crc_error"] == 1 and c["counter_jump"] == 1 and rejected(r["plant"]) == 2
+    assert r["plant"]["node"]["stats"]["torque_inhibits"] == 0
+    note("bad CRC ECU_TorqueReq", "bad_crc", 1, c["crc_error"], None, True)
+
+
+def test_wrong_dlc_rejected(runs):
+    r = runs("wrong-dlc")
+    c = rx(r["plant"], "ECU_TorqueReq")
+    assert len(r["faults"]) == 1 and c["wrong_dlc"] == 1 and c["counter_jump"] == 1 and rejected(r["plant"]) == 2
+    note("wrong DLC ECU_TorqueReq", "dlc", 1, c["wrong_dlc"], None, True)
+
+
+def test_out_of_range_speed_rejected(runs):
+    r = runs("out-of-range-speed")
+    c = rx(r["ecu"], "INV_Status")
+    assert len(r["faults"]) == 1 and c["out_of_range"] == 1 and rejected(r["ecu"]) == 1
+    assert r["ecu"]["node"]["safe_entries"] == 0
+    note("out-of-range BsgSpeed", "override", 1, c["out_of_range"], None, True)
+
+
+def test_stuck_speed_caught_by_plausibility(runs):
+    r = runs("stuck-speed")
+    e = r["ecu"]["node"]
+    assert e["safe_entries"] == 1 and e["safe_reason"] == "implausible" and e["first_implausible"] == "stuck"
+    assert rejected(r["ecu"]) == 0, "E2E was valid: only plausibility could tell"
+    t_fault = r["faults"][0]["t"]
+    a = [(t, n, v) for t, i, n, v in r["log"] if i == IFACE_A]
+    t0 = min(t for t, n, v in a)
+    t_safe = next(t for t, n, v in a if n == "ECU_TorqueReq" and t > t0 + t_fault and v["OpMode"] == 0)
+    note("stuck BsgSpeed", "stuck", len(r["faults"]), "plausibility", round(1e3 * (t_safe - t0 - t_fault), 2), True)
+
+
+def test_spoofed_torque_request_with_bad_e2e_never_applied(runs):
+    r = runs("spoof-bad-e2e")
+    n = len(r["faults"])
+    c = rx(r["plant"], "ECU_TorqueReq")
+    assert n == 5 and c["crc_error"] == n and rejected(r["plant"]) == n
+    assert_spoof_not_applied(r)
+    note("spoof ECU_TorqueReq, bad CRC", "inject", n, c["crc_error"], None, True)
+
+
+def test_spoofed_torque_request_with_wrong_counter_never_applied(runs):
+    r = runs("spoof-wrong-counter")
+    c = rx(r["plant"], "ECU_TorqueReq")
+    # The spoof is rejected; the monitor resyncs to its counter, so the next genuine frame is
+    # rejected as well; then the genuine sequence is accepted again.
+    assert len(r["faults"]) == 1 and c["counter_jump"] == 2 and rejected(r["plant"]) == 2
+    assert_spoof_not_applied(r)
+    note("spoof ECU_TorqueReq, wrong counter", "inject", 1, c["counter_jump"], None, True)
+
+
+def test_zz_print_the_campaign_table(capsys):
+    with capsys.disabled():
+        print("\n{:<36} {:<15} {:>8} {:>13} {:>14} {:>5}".format("scenario", "fault", "injected", "detected", "reaction ms", "pass"))
+        for row in RESULTS:
+            print("{:<36} {:<15} {:>8} {:>13} {:>14} {:>5}".format(*(str(x) if x is not None else "-" for x in row)))
+    assert RESULTS
