@@ -109,6 +109,33 @@ struct LoopEnd {
     states_s: std::collections::BTreeMap<String, f64>,
 }
 
+impl LoopEnd {
+    /// What a loop leaves behind: its exit, timing, and time in each state (`cycles[i]` cycles
+    /// in state `names[i]`).
+    fn new(
+        sched: &Schedule,
+        exit: String,
+        rt_warnings: Vec<String>,
+        trace_dropped: u64,
+        names: &[&str],
+        cycles: &[u64],
+        period_s: f64,
+    ) -> Self {
+        LoopEnd {
+            exit,
+            latency: sched.latency.summary(),
+            timing: sched.timing,
+            rt_warnings,
+            trace_dropped,
+            states_s: names
+                .iter()
+                .zip(cycles)
+                .map(|(n, &c)| (n.to_string(), c as f64 * period_s))
+                .collect(),
+        }
+    }
+}
+
 fn load(args: &ProcArgs) -> anyhow::Result<(Scenario, Database, Resolved, RtSettings)> {
     let s = Scenario::load(&args.config, &args.set)?;
     let db = Database::load(&s.bus.dbc)?;
@@ -308,41 +335,18 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
                 }
                 let inputs = node.io(t, &mut bus);
                 let code = node.state_code() as usize;
-                state_cycles[code.min(4)] += 1;
+                state_cycles[code.min(state_cycles.len() - 1)] += 1;
                 for _ in 0..trace_n {
                     let po = node.step(trace_dt);
-                    let row = TraceRow {
-                        t_s: po.t_s,
-                        omega_bsg_rad_s: po.omega_bsg_rad_s,
-                        omega_ice_rad_s: po.omega_ice_rad_s,
-                        torque_request_nm: if inputs.inverter_enable {
-                            inputs.torque_request_nm
-                        } else {
-                            0.0
-                        },
-                        bsg_torque_nm: po.bsg_torque_nm,
-                        belt_torque_nm: po.belt_torque_nm,
-                        engine_torque_nm: po.engine_torque_nm,
-                        bsg_friction_nm: po.bsg_friction_nm,
-                        rigid_belt_torque_nm: mech.rigid_belt_torque_nm(
-                            po.bsg_torque_nm,
-                            po.bsg_friction_nm,
-                            po.engine_torque_nm,
-                        ),
-                        engine_indicated_nm: po.engine_indicated_nm,
-                        twist_rad: po.twist_rad,
-                        theta_crank_rad: po.theta_crank_rad,
-                        torque_limit_nm: po.torque_limit_nm,
-                        engine_state: po.engine_state.map_or(0, |e| e.code()),
-                        bsg_stuck: po.bsg_stuck,
-                        ..TraceRow::default()
-                    };
+                    // The ECU's fields are merged in by the bench from the ECU's own trace.
+                    let idle = (0.0, bsg_hil::ecu::EcuState::Standby, false);
+                    let row = TraceRow::from_plant(&po, &inputs, &mech, idle);
                     if prod.push(row).is_err() {
                         dropped += 1;
                     }
                 }
                 let st = node.stats;
-                if health.persisted(st.send_errors + st.recv_errors) {
+                if health.persisted(st.tx.send_errors + st.recv_errors) {
                     break "bus failed persistently".to_string();
                 }
                 sched.done();
@@ -350,19 +354,15 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
             // Safe state: block the power stage; the last status frame says so.
             node.plant.inhibit_torque();
             let names = ["init", "disabled", "ready", "torque-control", "fault"];
-            let states_s = names
-                .iter()
-                .zip(state_cycles)
-                .map(|(n, c)| (n.to_string(), c as f64 * period_s))
-                .collect();
-            let end = LoopEnd {
+            let end = LoopEnd::new(
+                &sched,
                 exit,
-                latency: sched.latency.summary(),
-                timing: sched.timing,
                 rt_warnings,
-                trace_dropped: dropped,
-                states_s,
-            };
+                dropped,
+                &names,
+                &state_cycles,
+                period_s,
+            );
             (end, node)
         })?;
     let start_ns = hs.start(&args)?;
@@ -428,7 +428,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
             let mut sched = Schedule::new(start_ns + phase_ns, (period_s * 1e9).round() as i64);
             let mut health = BusHealth::new(bus_fail_s, period_s);
             let mut dropped = 0u64;
-            let mut state_cycles = [0u64; 5];
+            let mut state_cycles = [0u64; 6];
             let mut t;
             let exit = loop {
                 let (_, t_ns) = sched.wait();
@@ -440,7 +440,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
                     break "end of scenario".to_string();
                 }
                 let out = node.io(t, &mut bus);
-                state_cycles[(out.state.code() as usize).min(4)] += 1;
+                state_cycles[(out.state.code() as usize).min(state_cycles.len() - 1)] += 1;
                 let row = EcuRow {
                     t_s: t,
                     speed_ref_rad_s: out.speed_ref_rad_s,
@@ -453,7 +453,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
                     dropped += 1;
                 }
                 let st = node.stats;
-                if health.persisted(st.send_errors + st.recv_errors) {
+                if health.persisted(st.tx.send_errors + st.recv_errors) {
                     break "bus failed persistently".to_string();
                 }
                 sched.done();
@@ -469,20 +469,17 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
                 "running",
                 "start-failed",
                 "safe-state",
+                "rearming",
             ];
-            let states_s = names
-                .iter()
-                .zip(state_cycles)
-                .map(|(n, c)| (n.to_string(), c as f64 * period_s))
-                .collect();
-            let end = LoopEnd {
+            let end = LoopEnd::new(
+                &sched,
                 exit,
-                latency: sched.latency.summary(),
-                timing: sched.timing,
                 rt_warnings,
-                trace_dropped: dropped,
-                states_s,
-            };
+                dropped,
+                &names,
+                &state_cycles,
+                period_s,
+            );
             (end, node)
         })?;
     let start_ns = hs.start(&args)?;

@@ -52,7 +52,7 @@ fn send_failures_are_counted_not_fatal() {
         ecu.io(t, &mut bus);
         plant.step(1e-3);
     }
-    let (p, e) = (plant.stats, ecu.stats);
+    let (p, e) = (plant.stats.tx, ecu.stats.tx);
     let attempts = p.frames_sent
         + p.send_queue_full
         + p.send_errors

@@ -10,11 +10,11 @@
 use serde::Serialize;
 
 use super::safety::{Implausible, SpeedPlausibility};
-use super::{eng_state, inv_state, op_mode, Resolved, Role};
-use crate::bus::{Bus, BusError, Frame};
+use super::{eng_state, op_mode, safety, Outbox, Resolved, Role, TxCounts};
+use crate::bus::Bus;
 use crate::config::{Scenario, TuningKind};
 use crate::dbc::monitor::{MessageReport, Monitor, Verdict};
-use crate::dbc::tx::{TxReport, TxScheduler};
+use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
 use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, SafeReason};
 
@@ -25,16 +25,11 @@ pub struct EcuNodeStats {
     pub io_steps: u64,
     /// Steps with invalid inverter feedback.
     pub feedback_invalid_steps: u64,
-    /// Frames sent.
-    pub frames_sent: u64,
-    /// Frames not sent: transmit queue full.
-    pub send_queue_full: u64,
-    /// Frames not sent: other errors.
-    pub send_errors: u64,
     /// Receive errors.
     pub recv_errors: u64,
-    /// Values clamped into a signal's range before encoding.
-    pub values_clamped: u64,
+    /// The transmit side.
+    #[serde(flatten)]
+    pub tx: TxCounts,
     /// Accepted speed frames that failed the plausibility checks.
     pub implausible: u64,
     /// Commands received (BENCH_Control).
@@ -69,11 +64,8 @@ pub struct EcuNode {
     db: Database,
     roles: Resolved,
     mon: Monitor,
-    tx: TxScheduler,
-    values: Vec<Vec<f64>>,
-    frame: Frame,
+    out: Outbox,
     cycle_s: f64,
-    tol_s: f64,
     last: Option<EcuOutputs>,
     feedback_valid: bool,
     plaus: SpeedPlausibility,
@@ -92,25 +84,13 @@ impl EcuNode {
         kind: TuningKind,
         t0_s: f64,
     ) -> Result<Self, String> {
-        let tx_msgs = roles.ecu_tx();
-        let names: Vec<&str> = tx_msgs
-            .iter()
-            .map(|&i| db.messages[i].name.as_str())
-            .collect();
         Ok(EcuNode {
             ecu: Ecu::new(s, kind).map_err(|e| e.to_string())?,
-            values: db
-                .messages
-                .iter()
-                .map(|m| vec![0.0; m.signals.len()])
-                .collect(),
-            tx: TxScheduler::new(db, &names, t0_s)?,
+            out: Outbox::new(db, &roles.ecu_tx(), t0_s, 0.25 / s.sim.substep_hz)?,
             mon: Monitor::new(db, s.bus.monitor),
             db: db.clone(),
             roles,
-            frame: Frame::new(0, false, &[]),
             cycle_s: s.ecu.cycle_s,
-            tol_s: 0.25 / s.sim.substep_hz,
             last: None,
             feedback_valid: false,
             plaus: SpeedPlausibility::new(s.safety),
@@ -134,32 +114,23 @@ impl EcuNode {
         let accepted_before = self.mon.counts(r.bsg_speed.msg).accepted;
         let mut command = None;
         let mut implausible = None;
-        loop {
-            match bus.try_recv() {
-                Ok(Some(f)) => {
-                    let v = self.mon.on_frame(t_s, f.id, f.extended, f.payload());
-                    let mi = self.mon.db().by_id(f.id, f.extended).map(|x| x.0);
-                    if v == Verdict::Accepted && mi == Some(r.bsg_speed.msg) {
-                        let torque = self.value(r.bsg_torque);
-                        if let Some(why) = self.plaus.check(t_s, self.value(r.bsg_speed), torque) {
-                            implausible = Some(why);
-                        }
-                    }
-                    if v == Verdict::Accepted && mi == self.command_role.map(|c| c.msg) {
-                        command = self
-                            .command_role
-                            .and_then(|c| Command::from_code(self.value(c)));
-                        self.stats.commands += 1;
-                    }
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    self.stats.recv_errors += 1;
-                    break;
+        let (plaus, command_role, mut commands) = (&mut self.plaus, self.command_role, 0);
+        self.stats.recv_errors += super::drain(bus, &mut self.mon, t_s, |mon, v, mi| {
+            if v != Verdict::Accepted {
+                return;
+            }
+            let value = |r: Role| mon.values(r.msg)[r.sig];
+            if mi == Some(r.bsg_speed.msg) {
+                if let Some(why) = plaus.check(t_s, value(r.bsg_speed), value(r.bsg_torque)) {
+                    implausible = Some(why);
                 }
             }
-        }
-        self.mon.poll(t_s);
+            if let Some(c) = command_role.filter(|c| mi == Some(c.msg)) {
+                command = Command::from_code(value(c));
+                commands += 1;
+            }
+        });
+        self.stats.commands += commands;
         if let Some(why) = implausible {
             self.stats.implausible += 1;
             self.first_implausible.get_or_insert(why);
@@ -179,7 +150,8 @@ impl EcuNode {
             feedback_valid,
             feedback_fresh,
             feedback_plausible: implausible.is_none(),
-            inverter_fault: feedback_valid && self.value(r.inverter_state) == inv_state::FAULT,
+            inverter_fault: feedback_valid
+                && self.value(r.inverter_state) == f64::from(safety::state::FAULT),
             command,
         };
         let out = self.ecu.step(&inp, self.cycle_s);
@@ -206,28 +178,8 @@ impl EcuNode {
             (r.fuel_enable, f64::from(u8::from(out.fuel_enable))),
             (r.ignition_enable, f64::from(u8::from(out.fuel_enable))),
         ];
-        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
-            for &(role, v) in &fields {
-                if role.msg == mi {
-                    let (v, clamped) = super::fit(&self.db, role, v);
-                    self.stats.values_clamped += u64::from(clamped);
-                    self.values[mi][role.sig] = v;
-                }
-            }
-            if self
-                .tx
-                .build(mi, &self.values[mi], &mut self.frame)
-                .is_err()
-            {
-                self.stats.send_errors += 1;
-                continue;
-            }
-            match bus.send(&self.frame) {
-                Ok(()) => self.stats.frames_sent += 1,
-                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
-                Err(_) => self.stats.send_errors += 1,
-            }
-        }
+        self.out.send_due(&self.db, t_s, &fields, bus);
+        self.stats.tx = self.out.counts;
     }
 
     /// Whether the inverter feedback was usable in the last step.
@@ -239,17 +191,13 @@ impl EcuNode {
     /// outside the schedule: the process's last word when it stops.
     pub fn send_safe(&mut self, _t_s: f64, bus: &mut impl Bus) {
         let r = self.roles;
-        let mi = r.torque_request.msg;
-        self.values[mi][r.torque_request.sig] = 0.0;
-        self.values[mi][r.inverter_mode.sig] = op_mode::OFF;
-        self.values[mi][r.inverter_enable.sig] = 0.0;
-        if self.tx.build(mi, &self.values[mi], &mut self.frame).is_ok() {
-            match bus.send(&self.frame) {
-                Ok(()) => self.stats.frames_sent += 1,
-                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
-                Err(_) => self.stats.send_errors += 1,
-            }
-        }
+        let fields = [
+            (r.torque_request, 0.0),
+            (r.inverter_mode, op_mode::OFF),
+            (r.inverter_enable, 0.0),
+        ];
+        self.out.send_now(r.torque_request.msg, &fields, bus);
+        self.stats.tx = self.out.counts;
     }
 
     /// Report (allocates; off the cycle).
@@ -258,7 +206,7 @@ impl EcuNode {
             stats: self.stats,
             rx: self.mon.report(),
             unknown_ids: self.mon.unknown_ids,
-            tx: self.tx.report(),
+            tx: self.out.report(),
             safe_entries: self.ecu.safe_entries(),
             safe_reason: self.ecu.safe_reason(),
             first_implausible: self.first_implausible,

@@ -13,7 +13,12 @@ pub mod ecu;
 pub mod plant;
 pub mod safety;
 
+use serde::Serialize;
+
+use crate::bus::{Bus, BusError, Frame};
 use crate::config::{Roles, Scenario};
+use crate::dbc::monitor::{Monitor, Verdict};
+use crate::dbc::tx::{TxReport, TxScheduler};
 use crate::dbc::Database;
 
 /// A role that the DBC cannot serve.
@@ -49,20 +54,6 @@ pub mod op_mode {
     pub const TORQUE_CONTROL: f64 = 2.0;
     /// Clear a latched fault (re-enable sequence).
     pub const FAULT_RESET: f64 = 3.0;
-}
-
-/// Inverter state reported (`inverter_state`).
-pub mod inv_state {
-    /// Starting up.
-    pub const INIT: f64 = 0.0;
-    /// No valid request: no torque.
-    pub const DISABLED: f64 = 1.0;
-    /// Valid requests, torque not enabled.
-    pub const READY: f64 = 2.0;
-    /// Applying the torque request.
-    pub const TORQUE_CONTROL: f64 = 3.0;
-    /// Latched fault: no torque until a re-enable sequence.
-    pub const FAULT: f64 = 4.0;
 }
 
 /// Engine state reported (`engine_state`).
@@ -216,4 +207,126 @@ pub fn fit(db: &Database, r: Role, v: f64) -> (f64, bool) {
         return (v.clamp(s.min, s.max), true);
     }
     (v, false)
+}
+
+/// Counts of a node's transmit side.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct TxCounts {
+    /// Frames sent.
+    pub frames_sent: u64,
+    /// Frames not sent: transmit queue full (ENOBUFS).
+    pub send_queue_full: u64,
+    /// Frames not sent: other bus errors, or a value that could not be encoded.
+    pub send_errors: u64,
+    /// Values clamped into a signal's range before encoding.
+    pub values_clamped: u64,
+}
+
+/// A node's transmit side: the DBC schedule, the values of its messages and one frame buffer,
+/// all allocated at start-up.
+pub struct Outbox {
+    tx: TxScheduler,
+    values: Vec<Vec<f64>>,
+    frame: Frame,
+    tol_s: f64,
+    /// Counts.
+    pub counts: TxCounts,
+}
+
+impl Outbox {
+    /// Schedules messages `msgs` (database indices) from `t0_s`; `tol_s` absorbs clock rounding.
+    pub fn new(db: &Database, msgs: &[usize], t0_s: f64, tol_s: f64) -> Result<Self, String> {
+        let names: Vec<&str> = msgs.iter().map(|&i| db.messages[i].name.as_str()).collect();
+        Ok(Outbox {
+            tx: TxScheduler::new(db, &names, t0_s)?,
+            values: db
+                .messages
+                .iter()
+                .map(|m| vec![0.0; m.signals.len()])
+                .collect(),
+            frame: Frame::new(0, false, &[]),
+            tol_s,
+            counts: TxCounts::default(),
+        })
+    }
+
+    /// Sends every message due at `t_s`, with `fields` written into the messages holding them
+    /// (clamped into range and counted if need be).
+    pub fn send_due(
+        &mut self,
+        db: &Database,
+        t_s: f64,
+        fields: &[(Role, f64)],
+        bus: &mut impl Bus,
+    ) {
+        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
+            for &(role, v) in fields {
+                if role.msg == mi {
+                    let (v, clamped) = fit(db, role, v);
+                    self.counts.values_clamped += u64::from(clamped);
+                    self.values[mi][role.sig] = v;
+                }
+            }
+            self.send(mi, bus);
+        }
+    }
+
+    /// Sets values and sends message `mi` now, outside its schedule.
+    pub fn send_now(&mut self, mi: usize, fields: &[(Role, f64)], bus: &mut impl Bus) {
+        for &(role, v) in fields {
+            if role.msg == mi {
+                self.values[mi][role.sig] = v;
+            }
+        }
+        self.send(mi, bus);
+    }
+
+    fn send(&mut self, mi: usize, bus: &mut impl Bus) {
+        if self
+            .tx
+            .build(mi, &self.values[mi], &mut self.frame)
+            .is_err()
+        {
+            self.counts.send_errors += 1;
+            return;
+        }
+        match bus.send(&self.frame) {
+            Ok(()) => self.counts.frames_sent += 1,
+            Err(BusError::QueueFull) => self.counts.send_queue_full += 1,
+            Err(_) => self.counts.send_errors += 1,
+        }
+    }
+
+    /// Per-message report (allocates; off the cycle).
+    pub fn report(&self) -> Vec<TxReport> {
+        self.tx.report()
+    }
+}
+
+/// Takes every pending frame through the monitor at `t_s`, calling `each` with the monitor, the
+/// verdict and the frame's message index; then advances the monitor's time. Returns the
+/// number of receive errors (the read stops at the first).
+pub fn drain(
+    bus: &mut impl Bus,
+    mon: &mut Monitor,
+    t_s: f64,
+    mut each: impl FnMut(&Monitor, Verdict, Option<usize>),
+) -> u64 {
+    let mut errors = 0;
+    loop {
+        match bus.try_recv() {
+            Ok(Some(f)) => {
+                let v = mon.on_frame(t_s, f.id, f.extended, f.payload());
+                let mi = mon.db().by_id(f.id, f.extended).map(|x| x.0);
+                each(mon, v, mi);
+            }
+            Ok(None) => break,
+            Err(_) => {
+                errors += 1;
+                break;
+            }
+        }
+    }
+    mon.poll(t_s);
+    errors
 }

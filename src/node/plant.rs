@@ -18,11 +18,11 @@
 use serde::Serialize;
 
 use super::safety::{self, InverterSm, InverterView};
-use super::{eng_state, inv_state, Resolved, Role};
-use crate::bus::{Bus, BusError, Frame};
+use super::{eng_state, Outbox, Resolved, Role, TxCounts};
+use crate::bus::Bus;
 use crate::config::Scenario;
 use crate::dbc::monitor::{MessageReport, Monitor};
-use crate::dbc::tx::{TxReport, TxScheduler};
+use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
 use crate::plant::engine::EngineState;
 use crate::plant::{Plant, PlantInputs, PlantOutputs};
@@ -42,16 +42,11 @@ pub struct PlantNodeStats {
     pub request_invalid_steps: u64,
     /// Power stage blocked while applying torque (request lost or invalid).
     pub torque_inhibits: u64,
-    /// Frames sent.
-    pub frames_sent: u64,
-    /// Frames not sent: transmit queue full.
-    pub send_queue_full: u64,
-    /// Frames not sent: other bus errors.
-    pub send_errors: u64,
     /// Receive errors from the bus.
     pub recv_errors: u64,
-    /// Values clamped into a signal's range before encoding.
-    pub values_clamped: u64,
+    /// The transmit side.
+    #[serde(flatten)]
+    pub tx: TxCounts,
 }
 
 /// Report of the node for JSON.
@@ -74,14 +69,11 @@ pub struct PlantNode {
     db: Database,
     roles: Resolved,
     mon: Monitor,
-    tx: TxScheduler,
-    values: Vec<Vec<f64>>,
+    out: Outbox,
     inputs: PlantInputs,
     state_code: f64,
     fault_bits: f64,
     sm: InverterSm,
-    frame: Frame,
-    tol_s: f64,
     /// Counters.
     pub stats: PlantNodeStats,
 }
@@ -89,28 +81,16 @@ pub struct PlantNode {
 impl PlantNode {
     /// Builds the node; `db` and `roles` are checked already.
     pub fn new(s: &Scenario, db: &Database, roles: Resolved, t0_s: f64) -> Result<Self, String> {
-        let tx_msgs = roles.plant_tx();
-        let names: Vec<&str> = tx_msgs
-            .iter()
-            .map(|&i| db.messages[i].name.as_str())
-            .collect();
         Ok(PlantNode {
             plant: Plant::new(s),
-            values: db
-                .messages
-                .iter()
-                .map(|m| vec![0.0; m.signals.len()])
-                .collect(),
-            tx: TxScheduler::new(db, &names, t0_s)?,
+            out: Outbox::new(db, &roles.plant_tx(), t0_s, 0.25 / s.sim.substep_hz)?,
             mon: Monitor::new(db, s.bus.monitor),
             db: db.clone(),
             roles,
             inputs: PlantInputs::default(),
-            state_code: inv_state::INIT,
+            state_code: f64::from(safety::state::INIT),
             fault_bits: 0.0,
             sm: InverterSm::new(s.safety),
-            frame: Frame::new(0, false, &[]),
-            tol_s: 0.25 / s.sim.substep_hz,
             stats: PlantNodeStats::default(),
         })
     }
@@ -127,19 +107,7 @@ impl PlantNode {
     /// physics is to use until the next step.
     pub fn io(&mut self, t_s: f64, bus: &mut impl Bus) -> PlantInputs {
         self.stats.io_steps += 1;
-        loop {
-            match bus.try_recv() {
-                Ok(Some(f)) => {
-                    self.mon.on_frame(t_s, f.id, f.extended, f.payload());
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    self.stats.recv_errors += 1;
-                    break;
-                }
-            }
-        }
-        self.mon.poll(t_s);
+        self.stats.recv_errors += super::drain(bus, &mut self.mon, t_s, |_, _, _| {});
         let r = self.roles;
         let req_ok = self.usable(r.torque_request, t_s)
             && self.usable(r.inverter_mode, t_s)
@@ -215,28 +183,8 @@ impl PlantNode {
             (r.engine_state, eng),
             (r.engine_torque, o.engine_torque_nm),
         ];
-        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
-            for &(role, v) in &fields {
-                if role.msg == mi {
-                    let (v, clamped) = super::fit(&self.db, role, v);
-                    self.stats.values_clamped += u64::from(clamped);
-                    self.values[mi][role.sig] = v;
-                }
-            }
-            if self
-                .tx
-                .build(mi, &self.values[mi], &mut self.frame)
-                .is_err()
-            {
-                self.stats.send_errors += 1;
-                continue;
-            }
-            match bus.send(&self.frame) {
-                Ok(()) => self.stats.frames_sent += 1,
-                Err(BusError::QueueFull) => self.stats.send_queue_full += 1,
-                Err(_) => self.stats.send_errors += 1,
-            }
-        }
+        self.out.send_due(&self.db, t_s, &fields, bus);
+        self.stats.tx = self.out.counts;
     }
 
     /// Advances the physics by `dt_s` with the inputs of the last I/O step.
@@ -244,7 +192,7 @@ impl PlantNode {
         self.plant.step(&self.inputs, dt_s)
     }
 
-    /// Inverter state code reported (see [`super::inv_state`]).
+    /// Inverter state code reported (see [`super::safety::state`]).
     pub fn state_code(&self) -> f64 {
         self.state_code
     }
@@ -260,7 +208,7 @@ impl PlantNode {
             stats: self.stats,
             rx: self.mon.report(),
             unknown_ids: self.mon.unknown_ids,
-            tx: self.tx.report(),
+            tx: self.out.report(),
         }
     }
 }

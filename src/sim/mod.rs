@@ -102,6 +102,46 @@ pub struct TraceRow {
     pub saturated: bool,
 }
 
+impl TraceRow {
+    /// A row from the plant's outputs, the inputs in force and the ECU's (reference, state,
+    /// saturation); `mech` gives the rigid-belt reference torque.
+    pub fn from_plant(
+        po: &PlantOutputs,
+        applied: &PlantInputs,
+        mech: &crate::plant::belt::TwoMass,
+        ctl: (f64, EcuState, bool),
+    ) -> TraceRow {
+        TraceRow {
+            t_s: po.t_s,
+            omega_bsg_rad_s: po.omega_bsg_rad_s,
+            omega_ice_rad_s: po.omega_ice_rad_s,
+            speed_ref_rad_s: ctl.0,
+            torque_request_nm: if applied.inverter_enable {
+                applied.torque_request_nm
+            } else {
+                0.0
+            },
+            bsg_torque_nm: po.bsg_torque_nm,
+            belt_torque_nm: po.belt_torque_nm,
+            engine_torque_nm: po.engine_torque_nm,
+            bsg_friction_nm: po.bsg_friction_nm,
+            rigid_belt_torque_nm: mech.rigid_belt_torque_nm(
+                po.bsg_torque_nm,
+                po.bsg_friction_nm,
+                po.engine_torque_nm,
+            ),
+            engine_indicated_nm: po.engine_indicated_nm,
+            twist_rad: po.twist_rad,
+            theta_crank_rad: po.theta_crank_rad,
+            torque_limit_nm: po.torque_limit_nm,
+            ecu_state: ctl.1.code(),
+            engine_state: po.engine_state.map_or(0, |e| e.code()),
+            bsg_stuck: po.bsg_stuck,
+            saturated: ctl.2,
+        }
+    }
+}
+
 /// The figures of one run, written as summary.json.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -200,34 +240,8 @@ impl Recorder {
             self.t_fire = Some(po.t_s);
         }
         if (tick + 1) % self.trace_every == 0 {
-            self.trace.push(TraceRow {
-                t_s: po.t_s,
-                omega_bsg_rad_s: po.omega_bsg_rad_s,
-                omega_ice_rad_s: po.omega_ice_rad_s,
-                speed_ref_rad_s: ctl.0,
-                torque_request_nm: if applied.inverter_enable {
-                    applied.torque_request_nm
-                } else {
-                    0.0
-                },
-                bsg_torque_nm: po.bsg_torque_nm,
-                belt_torque_nm: po.belt_torque_nm,
-                engine_torque_nm: po.engine_torque_nm,
-                bsg_friction_nm: po.bsg_friction_nm,
-                rigid_belt_torque_nm: self.mech.rigid_belt_torque_nm(
-                    po.bsg_torque_nm,
-                    po.bsg_friction_nm,
-                    po.engine_torque_nm,
-                ),
-                engine_indicated_nm: po.engine_indicated_nm,
-                twist_rad: po.twist_rad,
-                theta_crank_rad: po.theta_crank_rad,
-                torque_limit_nm: po.torque_limit_nm,
-                ecu_state: ctl.1.code(),
-                engine_state: po.engine_state.map_or(0, |e| e.code()),
-                bsg_stuck: po.bsg_stuck,
-                saturated: ctl.2,
-            });
+            self.trace
+                .push(TraceRow::from_plant(po, applied, &self.mech, ctl));
         }
         let finite = po.omega_bsg_rad_s.is_finite() && po.omega_ice_rad_s.is_finite();
         if !finite || po.omega_bsg_rad_s.abs() > 1e4 || po.omega_ice_rad_s.abs() > 1e4 {
@@ -346,10 +360,10 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
             let wall_s = wall.elapsed().as_secs_f64();
             let (pr, er) = (pnode.report(), enode.report());
             let rejected = pr.rx.iter().chain(&er.rx).map(|m| m.rejected).sum();
-            let not_sent = pr.stats.send_queue_full
-                + pr.stats.send_errors
-                + er.stats.send_queue_full
-                + er.stats.send_errors;
+            let not_sent = pr.stats.tx.send_queue_full
+                + pr.stats.tx.send_errors
+                + er.stats.tx.send_queue_full
+                + er.stats.tx.send_errors;
             let bus = BusReport {
                 dbc: s.bus.dbc.display().to_string(),
                 frames_rejected: rejected,
