@@ -160,25 +160,44 @@ fn open_bus(iface: &str) -> anyhow::Result<SocketCanBus> {
     })
 }
 
+/// The non-real-time runtime with SIGINT and SIGTERM caught: made first thing in a process, so
+/// that a signal during start-up is a clean stop too, not a kill.
+struct Signals {
+    rt: tokio::runtime::Runtime,
+    term: tokio::signal::unix::Signal,
+    int: tokio::signal::unix::Signal,
+}
+
+fn catch_signals() -> anyhow::Result<Signals> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let (term, int) = rt.block_on(async {
+        Ok::<_, std::io::Error>((
+            signal(SignalKind::terminate())?,
+            signal(SignalKind::interrupt())?,
+        ))
+    })?;
+    Ok(Signals { rt, term, int })
+}
+
 /// Runs the non-real-time side: signals to the stop flag, the ring drained into `sink` every
 /// 20 ms until the loop thread ends. Returns the loop thread's result.
 fn supervise<R: Send + 'static, T: Send + 'static>(
+    mut sig: Signals,
     stop: Arc<AtomicBool>,
     mut cons: rtrb::Consumer<R>,
     mut sink: impl FnMut(R) -> std::io::Result<()>,
     handle: std::thread::JoinHandle<T>,
 ) -> anyhow::Result<(T, u64)> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let rows = rt.block_on(async {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    let rows = sig.rt.block_on(async {
         let mut tick = tokio::time::interval(std::time::Duration::from_millis(20));
         let mut rows = 0u64;
         loop {
             tokio::select! {
-                _ = tokio::signal::ctrl_c() => stop.store(true, Ordering::SeqCst),
-                _ = term.recv() => stop.store(true, Ordering::SeqCst),
+                _ = sig.int.recv() => stop.store(true, Ordering::SeqCst),
+                _ = sig.term.recv() => stop.store(true, Ordering::SeqCst),
                 _ = tick.tick() => {}
             }
             while let Ok(r) = cons.pop() {
@@ -301,6 +320,7 @@ impl BusHealth {
 
 /// `bsg-hil plant`.
 pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
+    let sig = catch_signals()?;
     let (s, db, roles, rts) = load(&args)?;
     let mut bus = open_bus(&args.iface)?;
     std::fs::create_dir_all(&args.out)?;
@@ -371,6 +391,7 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
     writeln!(w, "{}", bsg_hil::sim::output::TRACE_HEADER)?;
     let ratio = s.ratio();
     let ((end, node), rows) = supervise(
+        sig,
         stop,
         cons,
         |r| bsg_hil::sim::output::write_trace_row(&mut w, &r, ratio),
@@ -406,6 +427,7 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
 
 /// `bsg-hil ecu`.
 pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
+    let sig = catch_signals()?;
     let (s, db, roles, rts) = load(&args)?;
     let kind = tuning.unwrap_or(s.ecu.tuning);
     let mut bus = open_bus(&args.iface)?;
@@ -487,6 +509,7 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(&trace_path)?);
     writeln!(w, "{ECU_TRACE_HEADER}")?;
     let ((end, node), rows) = supervise(
+        sig,
         stop,
         cons,
         |r| {

@@ -9,6 +9,7 @@ import json
 import os
 import pathlib
 import shutil
+import signal
 import tempfile
 import subprocess
 import time
@@ -143,3 +144,28 @@ def test_can_utils_see_replay_and_decode_the_bench_log(bsg_hil, root):
         assert g["message"] == name and abs(g["t"] - t) < 1e-6
         for k, x in v.items():
             assert abs(g["signals"][k] - x) < 1e-9 + 1e-9 * abs(x), (name, k)
+
+
+@needs_vcan
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_gives_the_safe_state_a_final_report_and_exit_0(bsg_hil, root, sig):
+    out = root / "target" / "can-tests" / f"signal-{int(sig)}"
+    shutil.rmtree(out, ignore_errors=True)
+    p = subprocess.Popen(
+        [str(bsg_hil), "ecu", "--config", "config/engine-start.toml", "--iface", IFACE, "--out", str(out),
+         "--duration-s", "0"],
+        cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    # Signal once the loop has run a while (its trace has rows): start-up under emulation is slow.
+    trace = out / "ecu-trace.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not trace.exists() or len(trace.read_text().splitlines()) < 200):
+        time.sleep(0.1)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    rep = json.loads((out / "ecu-report.json").read_text())
+    assert rep["exit"] == "signal" and rep["timing"]["cycles"] > 100
+    for key in ("p50_us", "p99_us", "max_us"):
+        assert key in rep["latency"]
+    assert rep["node"]["stats"]["frames_sent"] > 0
