@@ -277,6 +277,48 @@ impl Handshake {
     }
 }
 
+/// What a process knows at its end besides the loop's and the node's reports.
+struct Finish<'a> {
+    process: &'static str,
+    args: &'a ProcArgs,
+    s: &'a Scenario,
+    start_ns: i64,
+    period_s: f64,
+    rows: u64,
+    tuning: Option<bsg_hil::ecu::tuning::Tuning>,
+    release_s: Option<f64>,
+}
+
+/// Prints the warnings, writes `<process>-report.json`, and fails if the bus did.
+fn finish<N: Serialize>(f: Finish, end: LoopEnd, node: N) -> anyhow::Result<()> {
+    for warn in &end.rt_warnings {
+        eprintln!("bsg-hil {}: warning: {warn}", f.process);
+    }
+    let failed = end.exit.starts_with("bus failed");
+    let report = ProcessReport {
+        process: f.process,
+        iface: f.args.iface.clone(),
+        scenario: f.s.scenario.name.clone(),
+        tuning: f.tuning,
+        release_s: f.release_s,
+        start_at_ns: f.start_ns,
+        period_s: f.period_s,
+        exit: end.exit,
+        latency: end.latency,
+        timing: end.timing,
+        rt_warnings: end.rt_warnings,
+        trace_rows: f.rows,
+        trace_dropped: end.trace_dropped,
+        states_s: end.states_s,
+        node,
+    };
+    write_report(&f.args.out, &format!("{}-report.json", f.process), &report)?;
+    if failed {
+        bail!("{}: the CAN bus failed persistently", f.process);
+    }
+    Ok(())
+}
+
 fn write_report<N: Serialize>(dir: &Path, name: &str, r: &ProcessReport<N>) -> anyhow::Result<()> {
     let p = dir.join(name);
     std::fs::write(&p, serde_json::to_string_pretty(r)? + "\n")
@@ -398,31 +440,20 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
         handle,
     )?;
     w.flush()?;
-    for warn in &end.rt_warnings {
-        eprintln!("bsg-hil plant: warning: {warn}");
-    }
-    let report = ProcessReport {
-        process: "plant",
-        iface: args.iface.clone(),
-        scenario: s.scenario.name.clone(),
-        tuning: None,
-        release_s: None,
-        start_at_ns: start_ns,
-        period_s,
-        exit: end.exit.clone(),
-        latency: end.latency,
-        timing: end.timing,
-        rt_warnings: end.rt_warnings,
-        trace_rows: rows,
-        trace_dropped: end.trace_dropped,
-        states_s: end.states_s,
-        node: node.report(),
-    };
-    write_report(&args.out, "plant-report.json", &report)?;
-    if end.exit.starts_with("bus failed") {
-        bail!("plant: the CAN bus failed persistently");
-    }
-    Ok(())
+    finish(
+        Finish {
+            process: "plant",
+            args: &args,
+            s: &s,
+            start_ns,
+            period_s,
+            rows,
+            tuning: None,
+            release_s: None,
+        },
+        end,
+        node.report(),
+    )
 }
 
 /// `bsg-hil ecu`.
@@ -527,31 +558,22 @@ pub fn ecu(args: ProcArgs, tuning: Option<TuningKind>) -> anyhow::Result<()> {
         handle,
     )?;
     w.flush()?;
-    for warn in &end.rt_warnings {
-        eprintln!("bsg-hil ecu: warning: {warn}");
-    }
-    let report = ProcessReport {
-        process: "ecu",
-        iface: args.iface.clone(),
-        scenario: s.scenario.name.clone(),
-        tuning: Some(node.ecu.tuning().clone()),
-        release_s: node.ecu.release_time_s(),
-        start_at_ns: start_ns,
-        period_s,
-        exit: end.exit.clone(),
-        latency: end.latency,
-        timing: end.timing,
-        rt_warnings: end.rt_warnings,
-        trace_rows: rows,
-        trace_dropped: end.trace_dropped,
-        states_s: end.states_s,
-        node: node.report(),
-    };
-    write_report(&args.out, "ecu-report.json", &report)?;
-    if end.exit.starts_with("bus failed") {
-        bail!("ecu: the CAN bus failed persistently");
-    }
-    Ok(())
+    let tuning = Some(node.ecu.tuning().clone());
+    let release_s = node.ecu.release_time_s();
+    finish(
+        Finish {
+            process: "ecu",
+            args: &args,
+            s: &s,
+            start_ns,
+            period_s,
+            rows,
+            tuning,
+            release_s,
+        },
+        end,
+        node.report(),
+    )
 }
 
 /// `bsg-hil rt-probe`: the bare fixed-rate loop and its wake-up latency, as JSON.
