@@ -10,13 +10,14 @@
 use serde::Serialize;
 
 use super::safety::{Implausible, SpeedPlausibility};
-use super::{eng_state, op_mode, safety, Outbox, Resolved, Role, TxCounts};
+use super::{op_mode, safety, Outbox, Resolved, Role, TxCounts};
 use crate::bus::Bus;
 use crate::config::{Scenario, TuningKind};
 use crate::dbc::monitor::{MessageReport, Monitor, Verdict};
 use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
 use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, SafeReason};
+use crate::plant::engine::EngineState;
 
 /// Counters of the ECU node.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -146,7 +147,8 @@ impl EcuNode {
         let inp = EcuInputs {
             bsg_speed_rad_s: crate::rpm_to_rad_s(self.value(r.bsg_speed)),
             crank_speed_rad_s: crate::rpm_to_rad_s(self.value(r.crank_speed)),
-            engine_running: engine_valid && self.value(r.engine_state) == eng_state::RUNNING,
+            engine_running: engine_valid
+                && self.value(r.engine_state) == f64::from(EngineState::Running.code()),
             feedback_valid,
             feedback_fresh,
             feedback_plausible: implausible.is_none(),

@@ -56,16 +56,6 @@ pub mod op_mode {
     pub const FAULT_RESET: f64 = 3.0;
 }
 
-/// Engine state reported (`engine_state`).
-pub mod eng_state {
-    /// At rest.
-    pub const STOPPED: f64 = 0.0;
-    /// Turning without combustion.
-    pub const CRANKING: f64 = 1.0;
-    /// Running.
-    pub const RUNNING: f64 = 2.0;
-}
-
 /// Every role, resolved.
 #[derive(Debug, Clone, Copy)]
 pub struct Resolved {

@@ -18,13 +18,12 @@
 use serde::Serialize;
 
 use super::safety::{self, InverterSm, InverterView};
-use super::{eng_state, Outbox, Resolved, Role, TxCounts};
+use super::{Outbox, Resolved, Role, TxCounts};
 use crate::bus::Bus;
 use crate::config::Scenario;
 use crate::dbc::monitor::{MessageReport, Monitor};
 use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
-use crate::plant::engine::EngineState;
 use crate::plant::{Plant, PlantInputs, PlantOutputs};
 
 /// Nominal DC-link voltage and inverter efficiency for the DC-side signals (a battery model
@@ -166,11 +165,8 @@ impl PlantNode {
             p_mech * INVERTER_EFFICIENCY
         };
         let i_dc = p_dc / DC_NOMINAL_V;
-        let eng = match o.engine_state {
-            Some(EngineState::Running) => eng_state::RUNNING,
-            Some(EngineState::Cranking) => eng_state::CRANKING,
-            _ => eng_state::STOPPED,
-        };
+        // The DBC's EngState codes are the engine model's own (0 stopped, 1 cranking, 2 running).
+        let eng = f64::from(o.engine_state.map_or(0, |e| e.code()));
         let fields: [(Role, f64); 10] = [
             (r.bsg_speed, rpm(o.reported_bsg_speed_rad_s)),
             (r.bsg_torque, o.bsg_torque_nm),
