@@ -9,12 +9,12 @@
 //!
 //! | state | entry | exit | commands |
 //! |---|---|---|---|
-//! | `standby` | power-up; re-arm done; Stop command | first: t ≥ `ecu.start.begin_s`; later: StartEngine command → `cranking` | torque 0, inverter standby, fuel off |
+//! | `standby` | power-up; re-arm done; Stop command | first: t ≥ `ecu.start.begin_s`; later: StartEngine command → `cranking`; neither while the inverter reports its fault | torque 0, inverter standby, fuel off |
 //! | `cranking` | start | `release_s − begin_s` after the start with the engine running → `running`; `timeout_s − begin_s` after it → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; before the feedback is usable torque 0; without a fresh accepted speed this cycle the last request is held and the controller not advanced |
 //! | `running` | engine took over | — | speed control released: torque 0, inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | StartEngine → `cranking` is not offered: Stop, then StartEngine | torque 0, inverter standby, fuel off |
 //! | `safe-state` | in cranking or running: the inverter status timed out (usable before), the BSG speed failed plausibility, or the inverter reports its fault state | ReArm command while the feedback is usable and plausible → `rearming` | torque 0, inverter mode Off, fuel as it was |
-//! | `rearming` | ReArm | after `REARM_CYCLES` cycles → `standby` | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
+//! | `rearming` | ReArm in `safe-state`, `standby` or `start-failed` (also while the inverter reports its latched fault: that is what re-arming clears; e.g. an ECU restarted after a crash finds the inverter faulted) | after `REARM_CYCLES` cycles → `standby`; the timed first start is then not taken, only StartEngine | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
 //!
 //! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
@@ -257,8 +257,18 @@ impl Ecu {
                 self.ctl.reset();
                 EcuState::Standby
             }
-            (EcuState::SafeState, None, Some(Command::ReArm)) if inp.feedback_valid => {
+            // Re-arm from any stopped state, also while the inverter still reports its latched
+            // fault: clearing that fault is what the re-arm is for. Feedback must be usable
+            // and plausible again.
+            (
+                EcuState::SafeState | EcuState::Standby | EcuState::StartFailed,
+                None | Some(SafeReason::InverterFault),
+                Some(Command::ReArm),
+            ) if inp.feedback_valid => {
                 self.rearm_left = REARM_CYCLES;
+                // After a re-arm the operator starts the engine (StartEngine), never the
+                // scenario's timed first start.
+                self.started_once = true;
                 EcuState::Rearming
             }
             (EcuState::Rearming, _, _) if self.rearm_left == 0 => EcuState::Standby,
@@ -365,5 +375,92 @@ impl Ecu {
     /// Belt ratio the ECU assumes.
     pub fn ratio(&self) -> f64 {
         self.ratio
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn ecu() -> Ecu {
+        let s = Scenario::load(Path::new("config/engine-start.toml"), &[]).unwrap();
+        Ecu::new(&s, TuningKind::ActiveDamping).unwrap()
+    }
+
+    fn faulted(command: Option<Command>) -> EcuInputs {
+        EcuInputs {
+            inverter_fault: true,
+            command,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        }
+    }
+
+    /// An ECU restarted after a crash finds the inverter latched in its fault: it must not
+    /// start (torque 0 throughout), a ReArm must be able to clear the fault, and the engine
+    /// then starts only on StartEngine.
+    #[test]
+    fn restarted_ecu_re_arms_a_faulted_inverter_and_starts_only_on_command() {
+        let mut e = ecu();
+        for _ in 0..50 {
+            let o = e.step(&faulted(None), 1e-3);
+            assert_eq!(o.state, EcuState::Standby, "no timed start while faulted");
+            assert_eq!(o.torque_request_nm, 0.0);
+        }
+        // StartEngine is refused while the inverter reports the fault.
+        assert_eq!(
+            e.step(&faulted(Some(Command::StartEngine)), 1e-3).state,
+            EcuState::Standby
+        );
+        let o = e.step(&faulted(Some(Command::ReArm)), 1e-3);
+        assert_eq!(o.state, EcuState::Rearming);
+        let mut rearming = 1;
+        loop {
+            let o = e.step(&faulted(None), 1e-3);
+            assert_eq!(o.torque_request_nm, 0.0);
+            assert!(!o.inverter_enable);
+            if o.state != EcuState::Rearming {
+                assert_eq!(o.state, EcuState::Standby);
+                break;
+            }
+            rearming += 1;
+        }
+        assert_eq!(rearming, REARM_CYCLES);
+        // Fault cleared: no timed start after a re-arm, only the command.
+        for _ in 0..10 {
+            let o = e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
+            assert_eq!(o.state, EcuState::Standby);
+        }
+        let cmd = EcuInputs {
+            command: Some(Command::StartEngine),
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        assert_eq!(e.step(&cmd, 1e-3).state, EcuState::Cranking);
+    }
+
+    /// The safe state after lost feedback is left only by ReArm once feedback is usable again.
+    #[test]
+    fn re_arm_needs_usable_feedback() {
+        let mut e = ecu();
+        for _ in 0..5 {
+            e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
+        }
+        assert_eq!(e.state(), EcuState::Cranking);
+        let lost = |command| EcuInputs {
+            feedback_valid: false,
+            feedback_fresh: false,
+            command,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        assert_eq!(e.step(&lost(None), 1e-3).state, EcuState::SafeState);
+        assert_eq!(e.safe_reason(), Some(SafeReason::FeedbackLost));
+        let o = e.step(&lost(Some(Command::ReArm)), 1e-3);
+        assert_eq!((o.state, o.torque_request_nm), (EcuState::SafeState, 0.0));
+        let back = EcuInputs {
+            command: Some(Command::ReArm),
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        assert_eq!(e.step(&back, 1e-3).state, EcuState::Rearming);
+        assert_eq!(e.safe_entries(), 1);
     }
 }
