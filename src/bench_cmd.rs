@@ -3,7 +3,9 @@
 //! `-l` format), waits for the scenario to end, and reduces the processes' traces and reports to
 //! the same `summary.json`, `trace.csv` and plots as `bsg-hil sim`, plus `timing.json`, the bus
 //! log `candump.log` and `comparison.json` against the offline sim of the same scenario.
-//! `--kill-ecu-at` / `--kill-plant-at` SIGKILL a process mid-run (safety tests).
+//! `--kill-ecu-at` / `--kill-plant-at` SIGKILL a process mid-run (safety tests);
+//! `--restart-ecu-at` then starts a fresh ECU process on the running bus (its report and trace
+//! go to `<out>/ecu-restarted/`), as an ECU reset or a crashed process restarted by a watchdog.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -46,6 +48,10 @@ pub struct BenchArgs {
     /// SIGKILL the ECU process this long after the start.
     #[arg(long, value_name = "S")]
     pub kill_ecu_at: Option<f64>,
+    /// Start a new ECU process this long after the start (after --kill-ecu-at), on the running
+    /// bus and on the same cycle grid; it runs to the scenario's end.
+    #[arg(long, value_name = "S", requires = "kill_ecu_at")]
+    pub restart_ecu_at: Option<f64>,
     /// SIGKILL the plant process this long after the start.
     #[arg(long, value_name = "S")]
     pub kill_plant_at: Option<f64>,
@@ -106,7 +112,7 @@ fn start_recorder(iface: &str) -> anyhow::Result<Recorder> {
     })
 }
 
-fn spawn(kind: &str, a: &BenchArgs, extra: &[String]) -> anyhow::Result<Child> {
+fn spawn(kind: &str, a: &BenchArgs, out: &Path, extra: &[String]) -> anyhow::Result<Child> {
     let exe = std::env::current_exe()?;
     let mut c = Command::new(exe);
     let iface = match (kind, &a.plant_iface) {
@@ -119,7 +125,7 @@ fn spawn(kind: &str, a: &BenchArgs, extra: &[String]) -> anyhow::Result<Child> {
         .arg("--iface")
         .arg(iface)
         .arg("--out")
-        .arg(&a.out)
+        .arg(out)
         .arg("--start-from-stdin")
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped());
@@ -132,6 +138,49 @@ fn spawn(kind: &str, a: &BenchArgs, extra: &[String]) -> anyhow::Result<Child> {
     c.args(extra);
     c.spawn()
         .with_context(|| format!("starting the {kind} process"))
+}
+
+/// Reads the child's READY line (it has loaded and applied its real-time settings).
+fn wait_ready(name: &str, child: &mut Child) -> anyhow::Result<()> {
+    let out = child.stdout.take().context("child stdout")?;
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line)?;
+    if line.trim() != "READY" {
+        let _ = child.kill();
+        bail!("the {name} process did not get ready (see its messages above)");
+    }
+    Ok(())
+}
+
+/// Starts a fresh ECU at `at_s` after the common start, on the bench's cycle grid (its first
+/// cycle on a multiple of `cycle_s` after `start_ns`), running to the scenario's end.
+fn restart_ecu(
+    a: &BenchArgs,
+    tuning_arg: &[String],
+    start_ns: i64,
+    at_s: f64,
+    cycle_s: f64,
+    duration_s: f64,
+) -> anyhow::Result<Child> {
+    rt::sleep_until_ns(start_ns + (at_s * 1e9) as i64);
+    let out = a.out.join("ecu-restarted");
+    std::fs::create_dir_all(&out)?;
+    let cycle_ns = (cycle_s * 1e9).round() as i64;
+    // The new process's own clock starts at 0; it runs what is left of the scenario.
+    let remaining = |t0_ns: i64| duration_s - (t0_ns - start_ns) as f64 * 1e-9;
+    let mut extra = tuning_arg.to_vec();
+    let planned = start_ns + (((at_s + a.start_delay_s) * 1e9) as i64 / cycle_ns + 1) * cycle_ns;
+    extra.extend([
+        "--set".into(),
+        format!("scenario.duration_s={}", remaining(planned).max(cycle_s)),
+    ]);
+    let mut child = spawn("ecu", a, &out, &extra)?;
+    wait_ready("restarted ECU", &mut child)?;
+    let now = rt::now_ns();
+    let t0 = planned.max(now + cycle_ns - (now - start_ns).rem_euclid(cycle_ns));
+    let mut stdin = child.stdin.take().context("child stdin")?;
+    writeln!(stdin, "{t0}")?;
+    Ok(child)
 }
 
 fn kill_at(pid: u32, at_ns: i64) -> std::thread::JoinHandle<()> {
@@ -224,23 +273,26 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         recs.push(start_recorder(p)?);
     }
     let tuning_arg = vec!["--tuning".to_string(), kind.as_str().to_string()];
-    let mut plant = spawn("plant", &a, &[])?;
-    let mut ecu = spawn("ecu", &a, &tuning_arg)?;
+    let mut plant = spawn("plant", &a, &a.out, &[])?;
+    let mut ecu = spawn("ecu", &a, &a.out, &tuning_arg)?;
     // Both load, apply their real-time settings and say READY; then one common start time.
     for (name, child) in [("plant", &mut plant), ("ecu", &mut ecu)] {
-        let out = child.stdout.take().context("child stdout")?;
-        let mut line = String::new();
-        std::io::BufRead::read_line(&mut std::io::BufReader::new(out), &mut line)?;
-        if line.trim() != "READY" {
-            let _ = child.kill();
-            bail!("the {name} process did not get ready (see its messages above)");
-        }
+        wait_ready(name, child)?;
     }
     let start_ns = rt::now_ns() + (a.start_delay_s * 1e9) as i64;
     for child in [&mut plant, &mut ecu] {
         let mut stdin = child.stdin.take().context("child stdin")?;
         writeln!(stdin, "{start_ns}")?;
     }
+    let restarted = a.restart_ecu_at.map(|at| {
+        let (a2, tuning_arg, cycle_s, duration_s) = (
+            a.clone(),
+            tuning_arg.clone(),
+            s.bus.plant_cycle_s,
+            s.scenario.duration_s,
+        );
+        std::thread::spawn(move || restart_ecu(&a2, &tuning_arg, start_ns, at, cycle_s, duration_s))
+    });
     let wall0 = std::time::Instant::now();
     let mut killers = Vec::new();
     if let Some(t) = a.kill_ecu_at {
@@ -253,6 +305,15 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
     let es = ecu.wait()?;
     for k in killers {
         let _ = k.join();
+    }
+    if let Some(h) = restarted {
+        let mut child = h
+            .join()
+            .map_err(|_| anyhow::anyhow!("ECU restart thread panicked"))??;
+        let rs = child.wait()?;
+        if !rs.success() {
+            bail!("the restarted ECU process failed ({rs}); see its messages above");
+        }
     }
     std::thread::sleep(Duration::from_millis(100));
     let mut log: Vec<(f64, String, Frame)> = Vec::new();

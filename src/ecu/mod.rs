@@ -9,7 +9,7 @@
 //!
 //! | state | entry | exit | commands |
 //! |---|---|---|---|
-//! | `standby` | power-up; re-arm done; Stop command | first: t ≥ `ecu.start.begin_s`; later: StartEngine command → `cranking`; neither while the inverter reports its fault | torque 0, inverter standby, fuel off |
+//! | `standby` | power-up; re-arm done; Stop command | first: t ≥ `ecu.start.begin_s`; later: StartEngine command → `cranking`; neither before the inverter status is usable nor while it reports its fault | torque 0, inverter standby, fuel off |
 //! | `cranking` | start | `release_s − begin_s` after the start with the engine running → `running`; `timeout_s − begin_s` after it → `start-failed` | speed control to `crank_speed_rpm` (crank side), inverter on, fuel on; before the feedback is usable torque 0; without a fresh accepted speed this cycle the last request is held and the controller not advanced |
 //! | `running` | engine took over | — | speed control released: torque 0, inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | StartEngine → `cranking` is not offered: Stop, then StartEngine | torque 0, inverter standby, fuel off |
@@ -272,8 +272,14 @@ impl Ecu {
                 EcuState::Rearming
             }
             (EcuState::Rearming, _, _) if self.rearm_left == 0 => EcuState::Standby,
-            (EcuState::Standby, None, Some(Command::StartEngine)) => self.begin_crank(t),
-            (EcuState::Standby, None, _) if !self.started_once && t >= self.begin_s => {
+            // Never a start before the inverter's status is usable: its fault state must be
+            // known (an ECU restarted on a running bus finds it faulted).
+            (EcuState::Standby, None, Some(Command::StartEngine)) if inp.feedback_valid => {
+                self.begin_crank(t)
+            }
+            (EcuState::Standby, None, _)
+                if !self.started_once && t >= self.begin_s && inp.feedback_valid =>
+            {
                 self.begin_crank(t)
             }
             (EcuState::Cranking, _, _)
@@ -462,5 +468,24 @@ mod tests {
         };
         assert_eq!(e.step(&back, 1e-3).state, EcuState::Rearming);
         assert_eq!(e.safe_entries(), 1);
+    }
+
+    /// No start, timed or commanded, before the inverter's status is usable.
+    #[test]
+    fn no_start_before_the_feedback_is_usable() {
+        let mut e = ecu();
+        let unknown = |command| EcuInputs {
+            feedback_valid: false,
+            feedback_fresh: false,
+            command,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        for _ in 0..10 {
+            assert_eq!(e.step(&unknown(None), 1e-3).state, EcuState::Standby);
+        }
+        let cmd = unknown(Some(Command::StartEngine));
+        assert_eq!(e.step(&cmd, 1e-3).state, EcuState::Standby);
+        let o = e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
+        assert_eq!(o.state, EcuState::Cranking);
     }
 }

@@ -122,6 +122,22 @@ def test_can_utils_see_replay_and_decode_the_bench_log(bsg_hil, root):
     assert len(ours) > 1000
     # candump saw exactly the frames the bench recorded, in the same order.
     assert frames(live) == frames(ours)
+    # Nothing lost at the design load: every frame the processes say they sent (their own
+    # transmit counters) is in the log, message by message, and the schedule is the DBC's.
+    db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
+    sent = {}
+    for rep in ("plant-report.json", "ecu-report.json"):
+        for m in json.loads((out / rep).read_text())["node"]["tx"]:
+            sent[m["message"]] = sent.get(m["message"], 0) + m["sent"]
+    logged = {}
+    for l in ours:
+        name = db.get_message_by_frame_id(int(l.split()[2].split("#")[0], 16)).name
+        logged[name] = logged.get(name, 0) + 1
+    assert logged == sent, (logged, sent)
+    duration_s = 0.8  # config/engine-start.toml
+    for name, n in sent.items():
+        cycle_s = db.get_message_by_name(name).cycle_time / 1000
+        assert abs(n - duration_s / cycle_s) <= 1, (name, n)
     # canplayer replays our log onto the second interface; candump there sees the same frames.
     other = "vcan1"
     replayed = outdir / "candump-replayed.log"

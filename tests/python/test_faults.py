@@ -38,7 +38,7 @@ CYCLE_S = 0.001
 RESULTS = []
 
 
-def run_scenario(bsg_hil, root, name):
+def run_scenario(bsg_hil, root, name, bench_args=()):
     out = root / "target" / "can-tests" / "faults" / name
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
@@ -48,13 +48,14 @@ def run_scenario(bsg_hil, root, name):
         scenario.write_text("")
     gw = subprocess.Popen(
         [sys.executable, "-m", "bsghil_tools.gateway", "--a", IFACE_A, "--b", IFACE_B, "--dbc", "dbc/bsg_p0.dbc",
-         "--scenario", str(scenario), "--log", str(out / "faults.jsonl"), "--duration-s", "600"],
+         "--scenario", str(scenario), "--log", str(out / "faults.jsonl"), "--duration-s", "600",
+         "--summary", str(out / "gateway.json")],
         cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
     bench = subprocess.run(
         [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", IFACE_A, "--plant-iface", IFACE_B,
-         "--out", str(out), "--set", "bus.ecu_phase_s=0.0005"],
+         "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", *bench_args],
         cwd=root, capture_output=True, text=True, timeout=600,
     )
     gw.send_signal(signal.SIGINT)
@@ -62,7 +63,10 @@ def run_scenario(bsg_hil, root, name):
     assert bench.returncode == 0, bench.stdout + bench.stderr
     faults = [json.loads(l) for l in (out / "faults.jsonl").read_text().splitlines()]
     plant = json.loads((out / "plant-report.json").read_text())
-    ecu = json.loads((out / "ecu-report.json").read_text())
+    ecu_report = out / "ecu-report.json"
+    if not ecu_report.exists():  # the ECU was killed; the restarted one reports here
+        ecu_report = out / "ecu-restarted" / "ecu-report.json"
+    ecu = json.loads(ecu_report.read_text())
     summary = json.loads((out / "summary.json").read_text())
     db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
     log = []
@@ -75,7 +79,8 @@ def run_scenario(bsg_hil, root, name):
         except (KeyError, ValueError, cantools.database.errors.DecodeError):
             m, v = None, None
         log.append((float(ts[1:-1]), iface, m.name if m else ident, v))
-    return dict(out=out, faults=faults, plant=plant, ecu=ecu, summary=summary, log=log)
+    gateway = json.loads((out / "gateway.json").read_text())
+    return dict(out=out, faults=faults, plant=plant, ecu=ecu, summary=summary, log=log, gateway=gateway)
 
 
 def assert_spoof_not_applied(r):
@@ -119,9 +124,9 @@ def safe_reaction_s(r, t_fault):
 def runs(bsg_hil, root):
     cache = {}
 
-    def get(name):
+    def get(name, *bench_args):
         if name not in cache:
-            cache[name] = run_scenario(bsg_hil, root, name)
+            cache[name] = run_scenario(bsg_hil, root, name, bench_args)
         return cache[name]
 
     return get
@@ -250,6 +255,143 @@ def test_spoofed_torque_request_with_wrong_counter_never_applied(runs):
     assert len(r["faults"]) == 1 and c["counter_jump"] == 2 and rejected(r["plant"]) == 2
     assert_spoof_not_applied(r)
     note("spoof ECU_TorqueReq, wrong counter", "inject", 1, c["counter_jump"], None, True)
+
+
+def test_high_priority_flood_at_95_percent_times_out_both_sides_then_re_arm(runs):
+    r = runs("flood-95")
+    ends = [f for f in r["faults"] if f["kind"] == "flood" and f["phase"] == "end"]
+    assert ends and ends[0]["load_measured"] >= 0.9, ends
+    e, p = r["ecu"], r["plant"]
+    # The ECU: inverter status lost, safe state within the bound after the last status it got.
+    assert rx(e, "INV_Status")["timeouts"] >= 1
+    assert e["node"]["safe_entries"] == 1 and e["node"]["safe_reason"] == "feedback-lost"
+    t_flood = next(f["t"] for f in r["faults"] if f["kind"] == "flood")
+    a = [(t, n, v) for t, i, n, v in r["log"] if i == IFACE_A]
+    t0a = min(t for t, n, v in a)
+    t_safe = next(t for t, n, v in a if n == "ECU_TorqueReq" and t > t0a + t_flood and v["OpMode"] == 0)
+    last = max(t for t, n, v in a if n == "INV_Status" and t < t_safe)
+    assert t_safe - last <= TIMEOUT_S + CYCLE_S + 1e-4, t_safe - last
+    # The inverter: its requests timed out too; it latched the fault and applied no torque
+    # from then until the re-arm.
+    assert rx(p, "ECU_TorqueReq")["timeouts"] >= 1
+    b = [(t, v) for t, i, n, v in r["log"] if i == IFACE_B and n == "INV_Status" and v]
+    t0b = min(t for t, v in b)
+    rearm = next(f["t"] for f in r["faults"] if f["kind"] == "inject")
+    fault = [t for t, v in b if v["InvState"] == 4]
+    assert fault, "the inverter must latch its fault"
+    assert all(v["ActTorque"] == 0 for t, v in b if fault[0] + CYCLE_S < t < t0b + rearm)
+    # Re-armed: the fault is cleared (the inverter leaves state 4 after the re-arm only).
+    assert all(t >= t0b + rearm for t, v in b if t > fault[0] and v["InvState"] != 4)
+    assert b[-1][1]["InvState"] != 4 and e["states_s"]["rearming"] > 0
+    # Every frame lost was refused by a full transmit queue (logged); only counter jumps after
+    # such gaps and timeouts are rejected, no CRC, DLC or range error.
+    lost = [f for f in r["faults"] if f["kind"] == "queue_full"]
+    assert lost and r["gateway"]["wire"]["refused"] == len(lost)
+    for rep in (e, p):
+        for m in rep["node"]["rx"]:
+            c = m["counts"]
+            assert c.get("crc_error", 0) == c.get("wrong_dlc", 0) == c.get("out_of_range", 0) == 0, m
+    assert rejected(e) + rejected(p) <= len(lost)
+    w = r["gateway"]["wire"]
+    note("flood 95 % of 500 kbit/s, 50 ms", "flood", ends[0]["frames"], "timeout", round(1e3 * (t_safe - last), 2), True)
+    print(f"\nflood: wire {w}")
+
+
+def test_random_frames_are_counted_as_unknown_and_change_nothing(runs):
+    r = runs("random-frames")
+    to_a = [f for f in r["faults"] if f["kind"] == "random" and f["fault"] == 0]
+    to_b = [f for f in r["faults"] if f["kind"] == "random" and f["fault"] == 1]
+    assert len(to_a) >= 90 and len(to_b) >= 90 and all(f["message"] is None for f in to_a + to_b)
+    assert r["ecu"]["node"]["unknown_ids"] == len(to_a)
+    assert r["plant"]["node"]["unknown_ids"] == len(to_b)
+    assert rejected(r["ecu"]) == 0 and rejected(r["plant"]) == 0
+    assert r["ecu"]["node"]["safe_entries"] == 0 and r["summary"]["idle_held"]
+    note("random frames (cangen-like)", "random", len(to_a) + len(to_b), r["ecu"]["node"]["unknown_ids"] + r["plant"]["node"]["unknown_ids"], None, True)
+
+
+def test_ecu_killed_and_restarted_inverter_safe_until_re_enabled(runs):
+    kill, restart = 0.05, 0.15
+    r = runs("ecu-restart", "--kill-ecu-at", str(kill), "--restart-ecu-at", str(restart),
+             "--set", "scenario.duration_s=1.5")
+    b = [(t, v) for t, i, n, v in r["log"] if i == IFACE_B and n == "INV_Status" and v]
+    a = [(t, n, v) for t, i, n, v in r["log"] if i == IFACE_A]
+    t0 = min(t for t, n, v in a)
+    rearm, start = (t0 + f["t"] for f in r["faults"] if f["kind"] == "inject")
+    # Requests stop at the kill; the inverter latches its fault within the timeout + a cycle.
+    reqs = [t for t, n, v in a if n == "ECU_TorqueReq"]
+    gap = max(y - x for x, y in zip(reqs, reqs[1:]))
+    t_last = next(x for x, y in zip(reqs, reqs[1:]) if y - x == gap)
+    t_fault = next(t for t, v in b if t > t_last and v["InvState"] == 4)
+    assert t_fault - t_last <= TIMEOUT_S + CYCLE_S + 2e-4, t_fault - t_last
+    # From the fault until the re-enable: zero torque, and the inverter stays in its fault with
+    # the new ECU running (it finds the fault and neither starts nor asks for torque).
+    assert all(v["ActTorque"] == 0 and v["InvState"] == 4 for t, v in b if t_fault + CYCLE_S < t < rearm)
+    new_reqs = [(t, v) for t, n, v in a if n == "ECU_TorqueReq" and t > t_last + gap / 2]
+    assert new_reqs and new_reqs[0][0] < rearm, "the restarted ECU must be on the bus before the re-arm"
+    assert all(v["TorqueReq"] == 0 for t, v in new_reqs if t < start)
+    # Re-enabled by the re-arm sequence, then the engine starts again and idles.
+    e = r["ecu"]
+    assert e["states_s"]["rearming"] > 0 and e["node"]["safe_entries"] == 0
+    assert any(v["TorqueReq"] != 0 for t, v in new_reqs if t > start)
+    assert b[-1][1]["InvState"] != 4
+    assert r["summary"]["idle_held"], "the engine runs at idle at the end"
+    note("ECU killed, restarted", "kill+restart", 1, "inverter fault", round(1e3 * (t_fault - t_last), 2), True)
+
+
+def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
+    """The ECU alone, fed the frames the ECU saw in the burst-drop run (gap and re-arm included),
+    behaves as it did in the bench: the same safe-state entry and the same torque requests."""
+    orig = runs("burst-drop-speed")
+    out = root / "target" / "can-tests" / "faults" / "replay"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    ecu = subprocess.Popen(
+        [str(bsg_hil), "ecu", "--config", "config/engine-start.toml", "--iface", IFACE_A, "--out", str(out),
+         "--start-from-stdin", "--set", "bus.ecu_phase_s=0.0005"],
+        cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    rep = subprocess.Popen(
+        [sys.executable, "-m", "bsghil_tools.replay", str(orig["out"] / "candump.log"), "--iface", IFACE_A,
+         "--from-iface", IFACE_A, "--to", "ECU", "--start-from-stdin"],
+        cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert ecu.stdout.readline().strip() == "READY"
+    assert rep.stdout.readline().strip() == "READY"
+    import time
+    start_ns = time.monotonic_ns() + 200_000_000
+    for p in (ecu, rep):
+        p.stdin.write(f"{start_ns}\n")
+        p.stdin.flush()
+    assert ecu.wait(timeout=300) == 0
+    _, err = rep.communicate(timeout=60)
+    summary = json.loads(err.strip().splitlines()[-1])
+    new = json.loads((out / "ecu-report.json").read_text())
+    assert new["node"]["safe_entries"] == 1 and new["node"]["safe_reason"] == "feedback-lost"
+    assert rx(new, "INV_Status")["timeouts"] == 1
+
+    def trace(p):
+        rows = [l.split(",") for l in p.read_text().splitlines()[1:]]
+        return [(float(t), float(q), int(float(s))) for t, _, q, s, *_ in rows]
+
+    o, n = trace(orig["out"] / "ecu-trace.csv"), trace(out / "ecu-trace.csv")
+    k = min(len(o), len(n))
+    same_state = sum(o[i][2] == n[i][2] for i in range(k)) / k
+    same_torque = sum(abs(o[i][1] - n[i][1]) < 0.01 for i in range(k)) / k
+    safe = lambda tr: next(t for t, q, s in tr if s == 4)  # noqa: E731
+    assert abs(safe(o) - safe(n)) <= 2 * CYCLE_S, (safe(o), safe(n))
+    assert same_state >= 0.99 and same_torque >= 0.95, (same_state, same_torque)
+    note("replay of burst-drop log", "replay", summary["frames"], f"{100 * same_torque:.1f}% equal", None, True)
+    print(f"\nreplay: {summary}, states equal {100 * same_state:.2f} %, torque requests equal {100 * same_torque:.2f} %")
+
+
+def test_gateway_latency_and_throughput_against_a_direct_path(root):
+    out = root / "target" / "can-tests" / "faults" / "gwbench.json"
+    p = subprocess.run([sys.executable, "-m", "bsghil_tools.gwbench", "--a", IFACE_A, "--b", IFACE_B,
+                        "--duration-s", "2", "--json", str(out)], cwd=root, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    print("\n" + p.stdout)
+    res = json.loads(out.read_text())
+    assert res["direct"]["lost"] == 0 and res["gateway"]["lost"] == 0, "nothing lost at the design rate"
+    assert res["frames"] >= 2 * 2000
+    assert res["throughput"][0]["gateway_lost"] == 0
 
 
 def test_zz_print_the_campaign_table(capsys):
