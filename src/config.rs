@@ -250,6 +250,26 @@ pub struct BeltConfig {
     pub stiffness_n_m: f64,
     /// Longitudinal damping d_L.
     pub damping_n_s_m: f64,
+    /// `two-mass` (paper eqs. 5-9) or `slip` (spans, slip, tensioner: `crate::plant::slip`).
+    #[serde(default)]
+    pub model: BeltModel,
+    /// `[belt.slip]`, for `model = "slip"`.
+    #[serde(default)]
+    pub slip: crate::plant::slip::SlipConfig,
+    /// `[belt.tensioner]`, for `model = "slip"`.
+    #[serde(default)]
+    pub tensioner: crate::plant::slip::TensionerConfig,
+}
+
+/// Which belt model the plant integrates.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BeltModel {
+    /// The paper's two-mass elastic model.
+    #[default]
+    TwoMass,
+    /// Two spans with pre-tension, slip at each pulley, optional tensioner arms.
+    Slip,
 }
 
 /// `[friction]`: Stribeck friction at the BSG, paper eq. 10.
@@ -446,6 +466,20 @@ impl Scenario {
         v.pos("bsg.pulley_radius_m", self.bsg.pulley_radius_m);
         v.pos("belt.stiffness_n_m", self.belt.stiffness_n_m);
         v.non_neg("belt.damping_n_s_m", self.belt.damping_n_s_m);
+        if self.belt.model == BeltModel::Slip {
+            if let Err((k, m)) = self.belt.slip.validate() {
+                v.fail(k, m);
+            }
+            if let Err((k, m)) = self.belt.tensioner.validate() {
+                v.fail(k, m);
+            }
+            if self.belt.slip.enabled && self.belt.damping_n_s_m <= 0.0 {
+                v.fail(
+                    "belt.damping_n_s_m",
+                    "must be > 0 with belt slip: the sliding belt's speed is set by the span damping".into(),
+                );
+            }
+        }
         v.non_neg("friction.coulomb_nm", self.friction.coulomb_nm);
         v.non_neg("friction.static_nm", self.friction.static_nm);
         v.pos(

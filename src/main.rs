@@ -245,8 +245,8 @@ fn run_sim(s: &Scenario, kinds: &[TuningKind], out: &Path) -> anyhow::Result<()>
             "scenario": s.scenario.name,
             "start_vibration_ratio_stiff_over_ad": ratio_of(stiff.summary.start_vibration_nm, ad.summary.start_vibration_nm),
             "residual_vibration_ratio_stiff_over_ad": ratio_of(stiff.summary.residual_vibration_nm, ad.summary.residual_vibration_nm),
-            "stiff": { "start_vibration_nm": stiff.summary.start_vibration_nm, "residual_vibration_nm": stiff.summary.residual_vibration_nm, "t_750rpm_s": stiff.summary.t_750rpm_s, "discrete_stable": stiff.summary.tuning.discrete_stable, "discrete_max_root": stiff.summary.tuning.discrete_max_root },
-            "active_damping": { "start_vibration_nm": ad.summary.start_vibration_nm, "residual_vibration_nm": ad.summary.residual_vibration_nm, "t_750rpm_s": ad.summary.t_750rpm_s, "discrete_stable": ad.summary.tuning.discrete_stable, "discrete_max_root": ad.summary.tuning.discrete_max_root },
+            "stiff": { "start_vibration_nm": stiff.summary.start_vibration_nm, "residual_vibration_nm": stiff.summary.residual_vibration_nm, "t_750rpm_s": stiff.summary.t_750rpm_s, "belt": stiff.summary.belt, "discrete_stable": stiff.summary.tuning.discrete_stable, "discrete_max_root": stiff.summary.tuning.discrete_max_root },
+            "active_damping": { "start_vibration_nm": ad.summary.start_vibration_nm, "residual_vibration_nm": ad.summary.residual_vibration_nm, "t_750rpm_s": ad.summary.t_750rpm_s, "belt": ad.summary.belt, "discrete_stable": ad.summary.tuning.discrete_stable, "discrete_max_root": ad.summary.tuning.discrete_max_root },
         });
         sim::output::write_json(&out.join("comparison.json"), &cmp)?;
         sim::plot::fig8(
@@ -258,6 +258,16 @@ fn run_sim(s: &Scenario, kinds: &[TuningKind], out: &Path) -> anyhow::Result<()>
             ratio,
         )
         .map_err(anyhow::Error::msg)?;
+        if stiff.summary.belt.is_some() {
+            sim::plot::slip(
+                &out.join("comparison-slip.svg"),
+                &[
+                    ("stiff (symmetrical optimum)", stiff),
+                    ("active damping (damping optimum)", ad),
+                ],
+            )
+            .map_err(anyhow::Error::msg)?;
+        }
         println!(
             "stiff / active damping: start vibration ratio {}, residual ratio {}",
             fmt_opt(cmp["start_vibration_ratio_stiff_over_ad"].as_f64()),

@@ -6,20 +6,24 @@
 //! simulator (one call per substep or per ECU cycle) and the real-time process (one call per bus
 //! cycle). Within a substep the inverter torque is the exact mean of its first-order lag, the
 //! engine's slow states (combustion, governor) are held, and the BSG friction mode is fixed by
-//! the stick/slip test at the start of the substep (see [`friction`]).
+//! the stick/slip test at the start of the substep (see [`friction`]). The belt is the paper's
+//! two-mass model ([`belt`]) or, with `belt.model = "slip"`, spans with pre-tension, slip at each
+//! pulley and tensioner arms ([`slip`]).
 
 pub mod belt;
 pub mod engine;
 pub mod friction;
 pub mod inverter;
+pub mod slip;
 
 use std::f64::consts::PI;
 
-use crate::config::Scenario;
+use crate::config::{BeltModel, Scenario};
 use belt::{MechState, TwoMass};
 use engine::{Engine, EngineState};
 use friction::{FrictionMode, Stribeck};
 use inverter::Inverter;
+use slip::{BeltForces, Contact, SlipBelt, SlipState};
 
 /// What the plant receives each I/O period (from the bus, in the end).
 #[derive(Debug, Clone, Copy, Default)]
@@ -63,6 +67,15 @@ pub struct PlantOutputs {
     pub bsg_stuck: bool,
     /// Inverter torque limit at the current speed.
     pub torque_limit_nm: f64,
+    /// Slip at the BSG pulley, % of its surface speed (0 for the two-mass model).
+    pub slip_bsg_pct: f64,
+    /// Slip at the crank pulley.
+    pub slip_crank_pct: f64,
+    /// Span tensions (span 1: tight when the BSG drives). Two-mass model: the tensions of a
+    /// belt that never goes slack, T0 ± m / (2 r_ICE).
+    pub span_tension_n: [f64; 2],
+    /// Tensioner arm angles from their installed positions (0 without arms).
+    pub tensioner_deg: [f64; 2],
 }
 
 /// The whole plant.
@@ -76,6 +89,14 @@ pub struct Plant {
     substep_s: f64,
     t_s: f64,
     last_mode: FrictionMode,
+    slip: Option<SlipBelt>,
+    belt_state: SlipState,
+    contact: Contact,
+    mu: f64,
+    forces: BeltForces,
+    slip_ratio: [f64; 2],
+    pretension_n: f64,
+    r_crank_m: f64,
 }
 
 impl Plant {
@@ -94,6 +115,49 @@ impl Plant {
             substep_s: 1.0 / s.sim.substep_hz,
             t_s: 0.0,
             last_mode: FrictionMode::Stuck,
+            slip: (s.belt.model == BeltModel::Slip).then(|| {
+                SlipBelt::new(
+                    s.belt.stiffness_n_m,
+                    s.belt.damping_n_s_m,
+                    s.bsg.pulley_radius_m,
+                    s.engine.pulley_radius_m,
+                    &s.belt.slip,
+                    &s.belt.tensioner,
+                )
+            }),
+            belt_state: SlipState::default(),
+            contact: Contact::Stick,
+            mu: s.belt.slip.mu_max,
+            forces: BeltForces {
+                tension_n: [s.belt.slip.pretension_n; 2],
+                ..BeltForces::default()
+            },
+            slip_ratio: [0.0; 2],
+            pretension_n: s.belt.slip.pretension_n,
+            r_crank_m: s.engine.pulley_radius_m,
+        }
+    }
+
+    /// The slip belt, when the scenario selects it.
+    pub fn slip_belt(&self) -> Option<&SlipBelt> {
+        self.slip.as_ref()
+    }
+
+    /// Belt state of the slip model (spans, arms).
+    pub fn belt_state(&self) -> &SlipState {
+        &self.belt_state
+    }
+
+    /// Which contact slides now.
+    pub fn contact(&self) -> Contact {
+        self.contact
+    }
+
+    /// Belt torque at the crank for the current state, whichever model.
+    pub fn belt_torque_nm(&self) -> f64 {
+        match &self.slip {
+            Some(b) => self.forces.crank_torque_nm(b.r_crank_m),
+            None => self.mech.belt_torque_nm(&self.x),
         }
     }
 
@@ -136,6 +200,12 @@ impl Plant {
         let m_bsg = self
             .inverter
             .step_torque(request, self.x.omega_bsg_rad_s, h);
+        if let Some(belt) = self.slip {
+            self.substep_slip(&belt, m_bsg, h);
+            self.t_s += h;
+            self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
+            return;
+        }
         let applied = m_bsg - self.mech.belt_torque_nm(&self.x) / self.mech.ratio;
         let mode = self.friction.mode(self.x.omega_bsg_rad_s, applied);
         self.last_mode = mode;
@@ -179,6 +249,107 @@ impl Plant {
         self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
     }
 
+    /// One RK4 substep of the slip model: contact and BSG-bearing modes and μ fixed from the
+    /// state at the start, then end stops and re-stick after it.
+    fn substep_slip(&mut self, belt: &SlipBelt, m_bsg: f64, h: f64) {
+        let (rb, rc) = (belt.r_bsg_m, belt.r_crank_m);
+        let (jb, jc) = (self.mech.j_bsg_kg_m2, self.mech.j_ice_kg_m2);
+        let surf = |x: &MechState| (rb * x.omega_bsg_rad_s, rc * x.omega_ice_rad_s);
+        let (sb, sc) = surf(&self.x);
+        let f0 = belt.forces(&self.belt_state, sb, sc, self.contact, self.mu);
+        let contact = belt.breakaway(&f0, self.contact);
+        let mu = if contact == self.contact {
+            self.mu
+        } else {
+            belt.mu(0.0) // breakaway: μ at the peak
+        };
+        let f0 = belt.forces(&self.belt_state, sb, sc, contact, mu);
+        let d0 = f0.tension_n[0] - f0.tension_n[1];
+        let mode = self.friction.mode(self.x.omega_bsg_rad_s, m_bsg - rb * d0);
+        self.last_mode = mode;
+        let friction = self.friction;
+        let engine = &self.engine;
+        let deriv = |x: &MechState, st: &SlipState| -> ([f64; 3], SlipState) {
+            let (sb, sc) = surf(x);
+            let f = belt.forces(st, sb, sc, contact, mu);
+            let d = f.tension_n[0] - f.tension_n[1];
+            let friction_nm = match mode {
+                FrictionMode::Stuck => m_bsg - rb * d,
+                FrictionMode::Slipping(dir) => dir * friction.magnitude_nm(x.omega_bsg_rad_s),
+            };
+            let eng = engine.crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s);
+            (
+                [
+                    (m_bsg - rb * d - friction_nm) / jb,
+                    (rc * d + eng) / jc,
+                    x.omega_ice_rad_s,
+                ],
+                belt.derivatives(st, &f),
+            )
+        };
+        let add = |x: &MechState, k: &[f64; 3], s: f64| MechState {
+            twist_rad: x.twist_rad,
+            omega_bsg_rad_s: x.omega_bsg_rad_s + s * k[0],
+            omega_ice_rad_s: x.omega_ice_rad_s + s * k[1],
+            theta_crank_rad: x.theta_crank_rad + s * k[2],
+        };
+        let (x0, b0) = (self.x, self.belt_state);
+        let (k1, l1) = deriv(&x0, &b0);
+        let (k2, l2) = deriv(&add(&x0, &k1, h / 2.0), &slip::axpy(&b0, &l1, h / 2.0));
+        let (k3, l3) = deriv(&add(&x0, &k2, h / 2.0), &slip::axpy(&b0, &l2, h / 2.0));
+        let (k4, l4) = deriv(&add(&x0, &k3, h), &slip::axpy(&b0, &l3, h));
+        let mut k = [0.0; 3];
+        for i in 0..3 {
+            k[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0;
+        }
+        let mut b = b0;
+        for (l, w) in [
+            (&l1, h / 6.0),
+            (&l2, h / 3.0),
+            (&l3, h / 3.0),
+            (&l4, h / 6.0),
+        ] {
+            b = slip::axpy(&b, l, w);
+        }
+        belt.end_stops(&mut b);
+        let mut x = add(&x0, &k, h);
+        match mode {
+            FrictionMode::Stuck => x.omega_bsg_rad_s = 0.0,
+            FrictionMode::Slipping(dir) if x.omega_bsg_rad_s * dir < 0.0 => x.omega_bsg_rad_s = 0.0,
+            FrictionMode::Slipping(_) => {}
+        }
+        x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
+        // Twist of the equivalent two-mass belt, for the trace.
+        x.twist_rad = (b.e_m[0] - b.e_m[1]) / (2.0 * rc);
+        self.x = x;
+        self.belt_state = b;
+        // Re-stick when the slip changed sign; μ for the next substep from the slip now.
+        let (sb, sc) = surf(&x);
+        let mut f = belt.forces(&b, sb, sc, contact, mu);
+        let ratio = [
+            belt.slip_ratio(sb, f.v_bsg_m_s),
+            belt.slip_ratio(sc, f.v_crank_m_s),
+        ];
+        self.contact = match contact {
+            Contact::Bsg(dir) if ratio[0] * dir <= 0.0 => Contact::Stick,
+            Contact::Crank(dir) if ratio[1] * dir <= 0.0 => Contact::Stick,
+            c => c,
+        };
+        if self.contact == Contact::Stick && contact != Contact::Stick {
+            f = belt.forces(&b, sb, sc, Contact::Stick, mu);
+        }
+        self.slip_ratio = match self.contact {
+            Contact::Stick => [0.0, 0.0],
+            _ => ratio,
+        };
+        self.mu = match self.contact {
+            Contact::Stick => belt.mu(0.0),
+            Contact::Bsg(_) => belt.mu(ratio[0]),
+            Contact::Crank(_) => belt.mu(ratio[1]),
+        };
+        self.forces = f;
+    }
+
     /// Outputs for the current state.
     pub fn outputs(&self) -> PlantOutputs {
         let x = &self.x;
@@ -188,7 +359,7 @@ impl Plant {
             omega_ice_rad_s: x.omega_ice_rad_s,
             reported_bsg_speed_rad_s: self.inverter.reported_speed_rad_s(),
             bsg_torque_nm: self.inverter.torque_nm(),
-            belt_torque_nm: self.mech.belt_torque_nm(x),
+            belt_torque_nm: self.belt_torque_nm(),
             twist_rad: x.twist_rad,
             theta_crank_rad: x.theta_crank_rad,
             engine_torque_nm: self
@@ -199,11 +370,34 @@ impl Plant {
             bsg_friction_nm: self.friction.torque_in_mode_nm(
                 self.last_mode,
                 x.omega_bsg_rad_s,
-                self.inverter.torque_nm() - self.mech.belt_torque_nm(x) / self.mech.ratio,
+                self.inverter.torque_nm() - self.belt_torque_nm() / self.mech.ratio,
             ),
             bsg_stuck: self.last_mode == FrictionMode::Stuck,
             torque_limit_nm: self.inverter.torque_limit_nm(x.omega_bsg_rad_s),
+            slip_bsg_pct: 100.0 * self.slip_ratio[0],
+            slip_crank_pct: 100.0 * self.slip_ratio[1],
+            span_tension_n: match &self.slip {
+                Some(_) => self.forces.tension_n,
+                None => {
+                    let half = self.mech.belt_torque_nm(x) / (2.0 * self.mech_r_crank_m());
+                    [self.pretension_n + half, self.pretension_n - half]
+                }
+            },
+            tensioner_deg: match &self.slip {
+                Some(b) => [0, 1].map(|i| {
+                    if b.arm[i] {
+                        self.belt_state.phi_rad[i].to_degrees()
+                    } else {
+                        0.0
+                    }
+                }),
+                None => [0.0; 2],
+            },
         }
+    }
+
+    fn mech_r_crank_m(&self) -> f64 {
+        self.r_crank_m
     }
 
     /// Blocks the inverter's power stage: torque zero at once (fault reaction).

@@ -100,6 +100,14 @@ pub struct TraceRow {
     pub bsg_stuck: bool,
     /// Speed controller saturated.
     pub saturated: bool,
+    /// Slip at the BSG pulley (% of its surface speed).
+    pub slip_bsg_pct: f64,
+    /// Slip at the crank pulley.
+    pub slip_crank_pct: f64,
+    /// Span tensions (span 1 tight when the BSG drives).
+    pub span_tension_n: [f64; 2],
+    /// Tensioner arm angles (span 1, span 2).
+    pub tensioner_deg: [f64; 2],
 }
 
 impl TraceRow {
@@ -138,7 +146,62 @@ impl TraceRow {
             engine_state: po.engine_state.map_or(0, |e| e.code()),
             bsg_stuck: po.bsg_stuck,
             saturated: ctl.2,
+            slip_bsg_pct: po.slip_bsg_pct,
+            slip_crank_pct: po.slip_crank_pct,
+            span_tension_n: po.span_tension_n,
+            tensioner_deg: po.tensioner_deg,
         }
+    }
+}
+
+/// Slip figures of a run on the slip belt.
+#[derive(Debug, Clone, Serialize)]
+pub struct BeltSummary {
+    /// Largest slip at the BSG pulley (magnitude, %).
+    pub peak_slip_bsg_pct: f64,
+    /// Largest slip at the crank pulley.
+    pub peak_slip_crank_pct: f64,
+    /// When the largest slip (either pulley) occurred.
+    pub peak_slip_t_s: f64,
+    /// Time with either contact sliding.
+    pub slipping_s: f64,
+    /// Lowest span tension.
+    pub min_span_tension_n: f64,
+    /// Highest span tension.
+    pub max_span_tension_n: f64,
+}
+
+impl BeltSummary {
+    /// From a trace on the slip belt.
+    pub fn of(trace: &[TraceRow]) -> Self {
+        let mut b = BeltSummary {
+            peak_slip_bsg_pct: 0.0,
+            peak_slip_crank_pct: 0.0,
+            peak_slip_t_s: 0.0,
+            slipping_s: 0.0,
+            min_span_tension_n: f64::INFINITY,
+            max_span_tension_n: f64::NEG_INFINITY,
+        };
+        let mut prev_t = None;
+        for r in trace {
+            let (sb, sc) = (r.slip_bsg_pct.abs(), r.slip_crank_pct.abs());
+            if sb.max(sc) > b.peak_slip_bsg_pct.max(b.peak_slip_crank_pct) {
+                b.peak_slip_t_s = r.t_s;
+            }
+            b.peak_slip_bsg_pct = b.peak_slip_bsg_pct.max(sb);
+            b.peak_slip_crank_pct = b.peak_slip_crank_pct.max(sc);
+            if let Some(p) = prev_t {
+                if sb > 0.0 || sc > 0.0 {
+                    b.slipping_s += r.t_s - p;
+                }
+            }
+            prev_t = Some(r.t_s);
+            for t in r.span_tension_n {
+                b.min_span_tension_n = b.min_span_tension_n.min(t);
+                b.max_span_tension_n = b.max_span_tension_n.max(t);
+            }
+        }
+        b
     }
 }
 
@@ -193,6 +256,9 @@ pub struct Summary {
     pub substep_hz: f64,
     /// Things a reader must know (unstable tuning, divergence, no start).
     pub warnings: Vec<String>,
+    /// Slip and span tensions, for `belt.model = "slip"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub belt: Option<BeltSummary>,
     /// Frames, rejections and timing of both nodes (DBC link only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bus: Option<BusReport>,
@@ -485,6 +551,7 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
         warnings.push("speed control was never released (the engine did not take over)".into());
     }
     Summary {
+        belt: (s.belt.model == crate::config::BeltModel::Slip).then(|| BeltSummary::of(trace)),
         scenario: s.scenario.name.clone(),
         tuning,
         omega0_rad_s: o0,

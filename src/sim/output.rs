@@ -6,7 +6,10 @@ use std::path::Path;
 use super::{SimRun, TraceRow};
 
 /// Header of trace.csv; one column per [`TraceRow`] field, units in the names.
-pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated,bsg_friction_nm,rigid_belt_torque_nm";
+pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated,bsg_friction_nm,rigid_belt_torque_nm,slip_bsg_pct,slip_crank_pct,span1_tension_n,span2_tension_n,tensioner1_deg,tensioner2_deg";
+
+/// Columns of trace.csv.
+pub const TRACE_COLUMNS: usize = 25;
 
 /// Writes trace rows as CSV (belt ratio `ratio` for the crank-side BSG speed).
 pub fn write_trace_csv(path: &Path, rows: &[TraceRow], ratio: f64) -> std::io::Result<()> {
@@ -24,7 +27,7 @@ pub fn write_trace_row(w: &mut impl Write, r: &TraceRow, ratio: f64) -> std::io:
     {
         writeln!(
             w,
-            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{},{:.4},{:.4}",
+            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{},{:.4},{:.4},{:.3},{:.3},{:.2},{:.2},{:.3},{:.3}",
             r.t_s,
             rpm(r.omega_bsg_rad_s),
             rpm(r.omega_ice_rad_s),
@@ -44,6 +47,12 @@ pub fn write_trace_row(w: &mut impl Write, r: &TraceRow, ratio: f64) -> std::io:
             u8::from(r.saturated),
             r.bsg_friction_nm,
             r.rigid_belt_torque_nm,
+            r.slip_bsg_pct,
+            r.slip_crank_pct,
+            r.span_tension_n[0],
+            r.span_tension_n[1],
+            r.tensioner_deg[0],
+            r.tensioner_deg[1],
         )
     }
 }
@@ -56,7 +65,7 @@ pub fn read_trace_csv(path: &Path, ratio: f64) -> std::io::Result<(Vec<TraceRow>
     let (mut rows, mut bad) = (Vec::new(), 0);
     for line in text.lines().skip(1) {
         let v: Vec<f64> = line.split(',').filter_map(|x| x.parse().ok()).collect();
-        if v.len() != 19 {
+        if v.len() != TRACE_COLUMNS {
             bad += 1;
             continue;
         }
@@ -79,6 +88,10 @@ pub fn read_trace_csv(path: &Path, ratio: f64) -> std::io::Result<(Vec<TraceRow>
             saturated: v[16] != 0.0,
             bsg_friction_nm: v[17],
             rigid_belt_torque_nm: v[18],
+            slip_bsg_pct: v[19],
+            slip_crank_pct: v[20],
+            span_tension_n: [v[21], v[22]],
+            tensioner_deg: [v[23], v[24]],
         });
     }
     Ok((rows, bad))
@@ -90,7 +103,8 @@ pub fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> std::io::Result<()
     std::fs::write(path, text + "\n")
 }
 
-/// Writes trace.csv, summary.json and plot.svg of one run into `dir`.
+/// Writes trace.csv, summary.json and plot.svg (and slip.svg on the slip belt) of one run into
+/// `dir`.
 pub fn write_run(dir: &Path, run: &SimRun, ratio: f64) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     write_trace_csv(&dir.join("trace.csv"), &run.trace, ratio)?;
@@ -101,5 +115,10 @@ pub fn write_run(dir: &Path, run: &SimRun, ratio: f64) -> std::io::Result<()> {
         run.summary.tuning.kind.as_str()
     );
     super::plot::fig8(&dir.join("plot.svg"), &[(title.as_str(), run)], ratio)
-        .map_err(std::io::Error::other)
+        .map_err(std::io::Error::other)?;
+    if run.summary.belt.is_some() {
+        super::plot::slip(&dir.join("slip.svg"), &[(title.as_str(), run)])
+            .map_err(std::io::Error::other)?;
+    }
+    Ok(())
 }

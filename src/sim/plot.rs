@@ -1,12 +1,15 @@
 //! Plots like the paper's Fig. 8: speeds, BSG torque and belt torque against time, one column
-//! per run (stiff | active damping), shared axes so the columns compare at a glance. SVG, drawn
-//! with plotters (no font files needed; the viewer renders the text).
+//! per run (stiff | active damping), shared axes so the columns compare at a glance; and like its
+//! Fig. 15 for the slip belt: slip at each pulley and the span tensions. SVG, drawn with plotters
+//! (no font files needed; the viewer renders the text).
 
 use std::path::Path;
 
 use plotters::prelude::*;
 
 use super::SimRun;
+
+type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::TraceRow) -> f64>);
 
 /// Draws a 3-row figure with one column per `(title, run)`.
 pub fn fig8(path: &Path, runs: &[(&str, &SimRun)], ratio: f64) -> Result<(), String> {
@@ -40,7 +43,6 @@ pub fn fig8(path: &Path, runs: &[(&str, &SimRun)], ratio: f64) -> Result<(), Str
         top.titled(title, ("sans-serif", 20))
             .map_err(|e| e.to_string())?;
         let rows = rest.split_evenly((3, 1));
-        type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::TraceRow) -> f64>);
         let panels: [(&str, (f64, f64), Vec<Series>); 3] = [
             (
                 "speed [rpm] (BSG referred to crank)",
@@ -73,6 +75,62 @@ pub fn fig8(path: &Path, runs: &[(&str, &SimRun)], ratio: f64) -> Result<(), Str
                 vec![("belt", BLUE, Box::new(|r| r.belt_torque_nm))],
             ),
         ];
+        draw_panels(&rows, panels.into_iter().collect(), run, t_max)?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Like the paper's Fig. 15: slip at the crank and BSG pulleys, and the span tensions, one
+/// column per run.
+pub fn slip(path: &Path, runs: &[(&str, &SimRun)]) -> Result<(), String> {
+    let cols = runs.len().max(1) as u32;
+    let root = SVGBackend::new(path, (560 * cols, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let all = || runs.iter().flat_map(|(_, r)| r.trace.iter());
+    let t_max = all().map(|r| r.t_s).fold(0.0, f64::max).max(1e-3);
+    let hi = all()
+        .map(|r| r.span_tension_n[0].max(r.span_tension_n[1]))
+        .fold(1.0, f64::max);
+    let columns = root.split_evenly((1, cols as usize));
+    for (col, (title, run)) in columns.iter().zip(runs) {
+        let (top, rest) = col.split_vertically(40);
+        top.titled(title, ("sans-serif", 20))
+            .map_err(|e| e.to_string())?;
+        let rows = rest.split_evenly((2, 1));
+        let panels: Vec<(&str, (f64, f64), Vec<Series>)> = vec![
+            (
+                "slip [%] (pulley surface vs belt)",
+                (-105.0, 105.0),
+                vec![
+                    ("crank", BLUE, Box::new(|r| r.slip_crank_pct)),
+                    ("BSG", RED, Box::new(|r| r.slip_bsg_pct)),
+                ],
+            ),
+            (
+                "span tension [N]",
+                (0.0, 1.05 * hi),
+                vec![
+                    (
+                        "span 1 (tight motoring)",
+                        RED,
+                        Box::new(|r| r.span_tension_n[0]),
+                    ),
+                    ("span 2", BLUE, Box::new(|r| r.span_tension_n[1])),
+                ],
+            ),
+        ];
+        draw_panels(&rows, panels, run, t_max)?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+fn draw_panels(
+    rows: &[DrawingArea<SVGBackend, plotters::coord::Shift>],
+    panels: Vec<(&str, (f64, f64), Vec<Series>)>,
+    run: &SimRun,
+    t_max: f64,
+) -> Result<(), String> {
+    {
         for (area, (label, (y0, y1), series)) in rows.iter().zip(panels) {
             let mut chart = ChartBuilder::on(area)
                 .margin(8)
@@ -100,10 +158,10 @@ pub fn fig8(path: &Path, runs: &[(&str, &SimRun)], ratio: f64) -> Result<(), Str
                 .configure_series_labels()
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
-                .position(SeriesLabelPosition::LowerRight)
+                .position(SeriesLabelPosition::UpperRight)
                 .draw()
                 .map_err(|e| e.to_string())?;
         }
     }
-    root.present().map_err(|e| e.to_string())
+    Ok(())
 }
