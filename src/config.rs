@@ -82,6 +82,9 @@ pub struct Scenario {
     /// Safety limits of the inverter state machine and the ECU's plausibility checks.
     #[serde(default)]
     pub safety: crate::node::safety::SafetyConfig,
+    /// The car behind the crank (launch and drive-cycle scenarios).
+    #[serde(default)]
+    pub vehicle: Option<crate::plant::vehicle::VehicleConfig>,
 }
 
 /// How the offline simulator connects plant and ECU.
@@ -186,6 +189,22 @@ pub struct Roles {
     pub engine_torque: String,
     /// Tester → ECU: command (1 start engine, 2 re-arm, 3 stop); an event message, optional.
     pub bench_command: String,
+    /// ECU → engine: brake torque demand (N m).
+    pub engine_torque_request: String,
+    /// Vehicle → ECU: speed (km/h).
+    pub vehicle_speed: String,
+    /// Vehicle → ECU: gear (0 neutral).
+    pub gear: String,
+    /// Vehicle → ECU: clutch (0 open, 1 slipping, 2 locked).
+    pub clutch_state: String,
+    /// Vehicle → ECU: battery state of charge (%).
+    pub battery_soc: String,
+    /// Vehicle → ECU: battery voltage (V).
+    pub battery_voltage: String,
+    /// Driver → ECU: accelerator pedal (%).
+    pub accel_pedal: String,
+    /// Driver → ECU: brake pedal (0/1).
+    pub brake_pedal: String,
 }
 
 impl Default for Roles {
@@ -208,6 +227,14 @@ impl Default for Roles {
             engine_state: r("ENG_Status.EngState"),
             engine_torque: r("ENG_Status.EngTorque"),
             bench_command: r("BENCH_Control.Command"),
+            engine_torque_request: r("ECU_EngineCmd.EngTorqueReq"),
+            vehicle_speed: r("VEH_Status.VehSpeed"),
+            gear: r("VEH_Status.Gear"),
+            clutch_state: r("VEH_Status.ClutchState"),
+            battery_soc: r("VEH_Status.BatterySoC"),
+            battery_voltage: r("VEH_Status.BatteryVoltage"),
+            accel_pedal: r("DRV_Input.AccelPedal"),
+            brake_pedal: r("DRV_Input.BrakePedal"),
         }
     }
 }
@@ -342,6 +369,10 @@ pub struct EngineConfig {
     pub stall_speed_rpm: f64,
     /// Idle governor set point.
     pub idle_speed_rpm: f64,
+    /// Full-load brake torque curve, `[[rpm, N m], ...]` in rpm order (car scenarios); the ECU
+    /// demands torque within it.
+    #[serde(default)]
+    pub full_load: Option<Vec<[f64; 2]>>,
     /// Idle governor.
     pub governor: GovernorConfig,
 }
@@ -406,6 +437,9 @@ pub struct EcuConfig {
     pub setpoint_weight: f64,
     /// Engine-start sequence.
     pub start: StartConfig,
+    /// Drive logic (boost, fill, recuperation, start/stop) for scenarios with `[vehicle]`.
+    #[serde(default)]
+    pub hybrid: Option<crate::ecu::hybrid::HybridConfig>,
 }
 
 /// `[ecu.start]`
@@ -466,6 +500,28 @@ impl Scenario {
         v.pos("bsg.pulley_radius_m", self.bsg.pulley_radius_m);
         v.pos("belt.stiffness_n_m", self.belt.stiffness_n_m);
         v.non_neg("belt.damping_n_s_m", self.belt.damping_n_s_m);
+        if let Some(veh) = &self.vehicle {
+            if let Err((k, m)) = veh.validate() {
+                v.fail(k, m);
+            }
+            if self.engine.full_load.is_none() {
+                v.fail(
+                    "engine.full_load",
+                    "a scenario with [vehicle] needs the engine's full-load curve".into(),
+                );
+            }
+        }
+        if let Some(fl) = &self.engine.full_load {
+            if fl.is_empty()
+                || fl.windows(2).any(|w| w[1][0] <= w[0][0])
+                || fl.iter().any(|p| p[1] < 0.0)
+            {
+                v.fail(
+                    "engine.full_load",
+                    "needs [rpm, N m] points in rising rpm order, torques ≥ 0".into(),
+                );
+            }
+        }
         if self.belt.model == BeltModel::Slip {
             if let Err((k, m)) = self.belt.slip.validate() {
                 v.fail(k, m);

@@ -341,6 +341,7 @@ pub fn bench(dbc: &Path, frames: u64) -> anyhow::Result<()> {
             torque_request_nm: 20.0,
             inverter_enable: true,
             fuel_enable: true,
+            engine_torque_request_nm: 0.0,
         };
         let n = 2000;
         let t0 = Instant::now();

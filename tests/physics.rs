@@ -283,6 +283,7 @@ fn bsg_sticks_below_breakaway_and_stops_without_chatter() {
         torque_request_nm: t,
         inverter_enable: true,
         fuel_enable: false,
+        engine_torque_request_nm: 0.0,
     };
     // 11 N m < M_S = 12 N m (the belt is slack at rest): no motion at all.
     for _ in 0..200 {

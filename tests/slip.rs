@@ -20,6 +20,7 @@ fn drive(p: &mut Plant, torque_nm: f64, fuel: bool, t_s: f64) -> Vec<PlantOutput
         torque_request_nm: torque_nm,
         inverter_enable: true,
         fuel_enable: fuel,
+        engine_torque_request_nm: 0.0,
     };
     (0..(t_s / dt).round() as usize)
         .map(|_| p.step(&inp, dt))

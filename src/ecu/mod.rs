@@ -18,6 +18,7 @@
 //!
 //! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
+pub mod hybrid;
 pub mod pi;
 pub mod tuning;
 
@@ -46,6 +47,14 @@ pub enum EcuState {
     /// Re-arm after the safe state: the inverter's re-enable sequence (mode FaultReset,
     /// Enable 0) for a few cycles, then standby.
     Rearming,
+    /// Driving, the BSG adds torque beyond the engine's full load ([`hybrid`]).
+    Boost,
+    /// Driving, the BSG fills while the engine's torque builds up.
+    Fill,
+    /// Driving, the BSG recuperates.
+    Recuperation,
+    /// Start/stop: engine off at standstill; the BSG restarts it on pedal.
+    EngineOff,
 }
 
 /// Why the ECU went to its safe state.
@@ -97,6 +106,10 @@ impl EcuState {
             EcuState::StartFailed => 3,
             EcuState::SafeState => 4,
             EcuState::Rearming => 5,
+            EcuState::Boost => 6,
+            EcuState::Fill => 7,
+            EcuState::Recuperation => 8,
+            EcuState::EngineOff => 9,
         }
     }
 }
@@ -121,6 +134,8 @@ pub struct EcuInputs {
     pub inverter_fault: bool,
     /// A command received this cycle.
     pub command: Option<Command>,
+    /// Pedal, vehicle and battery (car scenarios).
+    pub drive: Option<hybrid::DriveInputs>,
 }
 
 impl EcuInputs {
@@ -135,6 +150,7 @@ impl EcuInputs {
             feedback_plausible: true,
             inverter_fault: false,
             command: None,
+            drive: None,
         }
     }
 }
@@ -148,6 +164,8 @@ pub struct EcuOutputs {
     pub inverter_enable: bool,
     /// Fuel and ignition enable to the engine.
     pub fuel_enable: bool,
+    /// Brake torque demanded from the engine (car scenarios; 0 otherwise: idle governor).
+    pub engine_torque_request_nm: f64,
     /// Speed reference (BSG side), 0 when speed control is off.
     pub speed_ref_rad_s: f64,
     /// The speed controller is at its torque/power limit.
@@ -182,6 +200,9 @@ pub struct Ecu {
     rearm_left: u32,
     safe_reason: Option<SafeReason>,
     safe_entries: u64,
+    hybrid: Option<hybrid::HybridConfig>,
+    full_load: Vec<[f64; 2]>,
+    standing_since_s: Option<f64>,
 }
 
 impl Ecu {
@@ -214,6 +235,12 @@ impl Ecu {
             rearm_left: 0,
             safe_reason: None,
             safe_entries: 0,
+            hybrid: s
+                .vehicle
+                .as_ref()
+                .map(|_| s.ecu.hybrid.clone().unwrap_or_default()),
+            full_load: s.engine.full_load.clone().unwrap_or_default(),
+            standing_since_s: None,
         })
     }
 
@@ -246,8 +273,19 @@ impl Ecu {
             None
         };
         self.feedback_seen |= inp.feedback_valid;
+        let driving = matches!(
+            self.state,
+            EcuState::Running | EcuState::Boost | EcuState::Fill | EcuState::Recuperation
+        );
+        let auto_stop = self.auto_stop(driving, t, inp);
+        let restart = self.state == EcuState::EngineOff
+            && inp
+                .drive
+                .is_some_and(|d| d.valid && (d.pedal > 0.02 || !d.brake));
         self.state = match (self.state, trouble, inp.command) {
-            (EcuState::Cranking | EcuState::Running, Some(reason), _) => {
+            (_, Some(reason), _)
+                if driving || matches!(self.state, EcuState::Cranking | EcuState::EngineOff) =>
+            {
                 self.ctl.reset();
                 self.safe_reason = Some(reason);
                 self.safe_entries += 1;
@@ -289,6 +327,19 @@ impl Ecu {
                 self.ctl.reset();
                 EcuState::Running
             }
+            // The engine died while driving (stall): the BSG restarts it.
+            (
+                EcuState::Running | EcuState::Boost | EcuState::Fill | EcuState::Recuperation,
+                None,
+                _,
+            ) if self.hybrid.is_some() && !inp.engine_running && inp.feedback_valid => {
+                self.begin_crank(t)
+            }
+            (_, None, None) if auto_stop => {
+                self.ctl.reset();
+                EcuState::EngineOff
+            }
+            (EcuState::EngineOff, None, _) if restart && inp.feedback_valid => self.begin_crank(t),
             (EcuState::Cranking, _, _) if t - self.crank_t0 >= self.timeout_after_s => {
                 self.ctl.reset();
                 EcuState::StartFailed
@@ -302,6 +353,7 @@ impl Ecu {
             speed_ref_rad_s: 0.0,
             saturated: false,
             state: self.state,
+            engine_torque_request_nm: 0.0,
         };
         match self.state {
             EcuState::Standby | EcuState::StartFailed => {}
@@ -310,9 +362,34 @@ impl Ecu {
                 out.fuel_enable = self.fuel_on;
                 self.rearm_left = self.rearm_left.saturating_sub(1);
             }
-            EcuState::Running => {
+            EcuState::EngineOff => out.inverter_enable = true,
+            EcuState::Running | EcuState::Boost | EcuState::Fill | EcuState::Recuperation => {
                 out.inverter_enable = true;
                 out.fuel_enable = true;
+                if let (Some(c), Some(d)) = (&self.hybrid, inp.drive.filter(|d| d.valid)) {
+                    let lim = hybrid::Limits {
+                        ratio: self.ratio,
+                        bsg_max_nm: torque_limit_nm(
+                            self.max_torque_nm,
+                            self.max_power_w,
+                            inp.bsg_speed_rad_s,
+                        ),
+                        full_load_nm: crate::plant::engine::full_load_at(
+                            &self.full_load,
+                            crate::rad_s_to_rpm(inp.crank_speed_rad_s),
+                        )
+                        .unwrap_or(0.0),
+                    };
+                    let sp = hybrid::split(c, &d, &lim);
+                    self.state = sp.state;
+                    out.state = sp.state;
+                    out.torque_request_nm = sp.bsg_nm;
+                    out.engine_torque_request_nm = sp.engine_nm;
+                } else {
+                    // No usable drive inputs: no assistance; the engine idles.
+                    self.state = EcuState::Running;
+                    out.state = EcuState::Running;
+                }
             }
             EcuState::Cranking if !inp.feedback_valid => {
                 // Not yet usable (start-up): no torque, controller not advanced.
@@ -349,10 +426,28 @@ impl Ecu {
         }
         if out.fuel_enable {
             self.fuel_on = true;
-        } else if matches!(self.state, EcuState::Standby | EcuState::StartFailed) {
+        } else if matches!(
+            self.state,
+            EcuState::Standby | EcuState::StartFailed | EcuState::EngineOff
+        ) {
             self.fuel_on = false;
         }
         out
+    }
+
+    /// Start/stop: standing with the brake on and no pedal for `stop_delay_s` while driving.
+    fn auto_stop(&mut self, driving: bool, t: f64, inp: &EcuInputs) -> bool {
+        let (Some(c), Some(d)) = (&self.hybrid, inp.drive) else {
+            return false;
+        };
+        let standing =
+            driving && c.start_stop && d.valid && d.speed_kmh < 0.5 && d.brake && d.pedal < 0.02;
+        if !standing {
+            self.standing_since_s = None;
+            return false;
+        }
+        let since = *self.standing_since_s.get_or_insert(t);
+        t - since >= c.stop_delay_s
     }
 
     fn begin_crank(&mut self, t: f64) -> EcuState {

@@ -16,6 +16,7 @@ use crate::config::{Scenario, TuningKind};
 use crate::dbc::monitor::{MessageReport, Monitor, Verdict};
 use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
+use crate::ecu::hybrid::DriveInputs;
 use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, SafeReason};
 use crate::plant::engine::EngineState;
 
@@ -155,11 +156,27 @@ impl EcuNode {
             inverter_fault: feedback_valid
                 && self.value(r.inverter_state) == f64::from(safety::state::FAULT),
             command,
+            drive: Some(self.drive_inputs(t_s)),
         };
         let out = self.ecu.step(&inp, self.cycle_s);
         self.last = Some(out);
         self.transmit(t_s, &out, bus);
         out
+    }
+
+    /// Pedal, vehicle and battery as received (usable only when every message is).
+    fn drive_inputs(&self, t_s: f64) -> DriveInputs {
+        let r = self.roles;
+        let ok = |role: Role| self.mon.usable(role.msg, t_s);
+        DriveInputs {
+            pedal: self.value(r.accel_pedal) / 100.0,
+            brake: self.value(r.brake_pedal) >= 0.5,
+            speed_kmh: self.value(r.vehicle_speed),
+            clutch: self.value(r.clutch_state) as u8,
+            soc: self.value(r.battery_soc) / 100.0,
+            engine_torque_nm: self.value(r.engine_torque),
+            valid: ok(r.accel_pedal) && ok(r.vehicle_speed) && ok(r.engine_torque),
+        }
     }
 
     fn transmit(&mut self, t_s: f64, out: &EcuOutputs, bus: &mut impl Bus) {
@@ -173,7 +190,8 @@ impl EcuNode {
         } else {
             op_mode::STANDBY
         };
-        let fields: [(Role, f64); 5] = [
+        let fields: [(Role, f64); 6] = [
+            (r.engine_torque_request, out.engine_torque_request_nm),
             (r.torque_request, out.torque_request_nm),
             (r.inverter_mode, mode),
             (r.inverter_enable, f64::from(u8::from(out.inverter_enable))),

@@ -89,6 +89,22 @@ pub struct Resolved {
     pub engine_state: Role,
     /// Engine torque.
     pub engine_torque: Role,
+    /// Engine brake torque demand.
+    pub engine_torque_request: Role,
+    /// Vehicle speed.
+    pub vehicle_speed: Role,
+    /// Gear.
+    pub gear: Role,
+    /// Clutch state.
+    pub clutch_state: Role,
+    /// Battery state of charge.
+    pub battery_soc: Role,
+    /// Battery voltage.
+    pub battery_voltage: Role,
+    /// Accelerator pedal.
+    pub accel_pedal: Role,
+    /// Brake pedal.
+    pub brake_pedal: Role,
 }
 
 impl Resolved {
@@ -145,6 +161,18 @@ impl Resolved {
             crank_speed: get("crank_speed", &r.crank_speed, Some((0.0, crank_max)))?,
             engine_state: get("engine_state", &r.engine_state, Some((0.0, 2.0)))?,
             engine_torque: get("engine_torque", &r.engine_torque, None)?,
+            engine_torque_request: get(
+                "engine_torque_request",
+                &r.engine_torque_request,
+                Some((0.0, 200.0)),
+            )?,
+            vehicle_speed: get("vehicle_speed", &r.vehicle_speed, Some((0.0, 200.0)))?,
+            gear: get("gear", &r.gear, None)?,
+            clutch_state: get("clutch_state", &r.clutch_state, Some((0.0, 2.0)))?,
+            battery_soc: get("battery_soc", &r.battery_soc, Some((0.0, 100.0)))?,
+            battery_voltage: get("battery_voltage", &r.battery_voltage, None)?,
+            accel_pedal: get("accel_pedal", &r.accel_pedal, Some((0.0, 100.0)))?,
+            brake_pedal: get("brake_pedal", &r.brake_pedal, Some((0.0, 1.0)))?,
         })
     }
 
@@ -161,6 +189,13 @@ impl Resolved {
             self.crank_speed,
             self.engine_state,
             self.engine_torque,
+            self.vehicle_speed,
+            self.gear,
+            self.clutch_state,
+            self.battery_soc,
+            self.battery_voltage,
+            self.accel_pedal,
+            self.brake_pedal,
         ])
     }
 
@@ -172,6 +207,7 @@ impl Resolved {
             self.inverter_enable,
             self.fuel_enable,
             self.ignition_enable,
+            self.engine_torque_request,
         ])
     }
 }

@@ -30,7 +30,7 @@ use crate::plant::{Plant, PlantInputs, PlantOutputs};
 /// with state of charge is the launch issue's).
 const DC_NOMINAL_V: f64 = 48.0;
 const DC_RESISTANCE_OHM: f64 = 0.02;
-const INVERTER_EFFICIENCY: f64 = 0.9;
+use crate::plant::INVERTER_EFFICIENCY;
 
 /// Counters of the plant node.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -150,6 +150,13 @@ impl PlantNode {
         if self.usable(r.fuel_enable, t_s) {
             self.inputs.fuel_enable = self.value(r.fuel_enable) >= 0.5;
         }
+        // The engine's torque demand: only from a usable command (else no demand: the engine's
+        // own idle governor keeps it alive).
+        self.inputs.engine_torque_request_nm = if self.usable(r.engine_torque_request, t_s) {
+            self.value(r.engine_torque_request)
+        } else {
+            0.0
+        };
         self.transmit(t_s, bus);
         self.inputs
     }
@@ -164,20 +171,44 @@ impl PlantNode {
         } else {
             p_mech * INVERTER_EFFICIENCY
         };
-        let i_dc = p_dc / DC_NOMINAL_V;
+        let veh = o.vehicle.unwrap_or_default();
+        let (dc_v, i_dc) = match o.vehicle {
+            Some(v) => (v.battery_v, v.battery_a),
+            None => {
+                let i = p_dc / DC_NOMINAL_V;
+                (DC_NOMINAL_V - DC_RESISTANCE_OHM * i, i)
+            }
+        };
         // The DBC's EngState codes are the engine model's own (0 stopped, 1 cranking, 2 running).
         let eng = f64::from(o.engine_state.map_or(0, |e| e.code()));
-        let fields: [(Role, f64); 10] = [
+        // Engine torque as an engine ECU reports it: the mean brake torque (indicated less
+        // friction), not the crank-angle pulsation.
+        let brake_nm = o.engine_indicated_nm - self.plant.engine().friction_nm(o.omega_ice_rad_s);
+        let fields: [(Role, f64); 17] = [
             (r.bsg_speed, rpm(o.reported_bsg_speed_rad_s)),
             (r.bsg_torque, o.bsg_torque_nm),
             (r.inverter_state, self.state_code),
             (r.inverter_faults, self.fault_bits),
             (r.torque_available, o.torque_limit_nm),
-            (r.dc_voltage, DC_NOMINAL_V - DC_RESISTANCE_OHM * i_dc),
+            (r.dc_voltage, dc_v),
             (r.dc_current, i_dc),
             (r.crank_speed, rpm(o.omega_ice_rad_s)),
             (r.engine_state, eng),
-            (r.engine_torque, o.engine_torque_nm),
+            (r.engine_torque, brake_nm),
+            (r.vehicle_speed, veh.speed_kmh),
+            (r.gear, f64::from(veh.gear)),
+            (r.clutch_state, f64::from(veh.clutch)),
+            (r.battery_soc, 100.0 * veh.soc),
+            (
+                r.battery_voltage,
+                if o.vehicle.is_some() {
+                    veh.battery_v
+                } else {
+                    DC_NOMINAL_V
+                },
+            ),
+            (r.accel_pedal, 100.0 * veh.pedal),
+            (r.brake_pedal, f64::from(u8::from(veh.brake))),
         ];
         self.out.send_due(&self.db, t_s, &fields, bus);
         self.stats.tx = self.out.counts;

@@ -79,6 +79,10 @@ pub struct Engine {
     shape_table: Vec<f64>,
     /// (step, e^{−step/τ}) of the last governor step.
     lag_cache: (f64, f64),
+    /// Full-load brake torque curve (rpm, N m), if the scenario drives a car.
+    full_load: Vec<[f64; 2]>,
+    /// Brake torque demanded by the ECU (`ECU_EngineCmd.EngTorqueReq`).
+    demand_nm: f64,
 }
 
 /// Points of the gas-torque table over one cycle (4π): 0.05° spacing.
@@ -116,6 +120,8 @@ impl Engine {
             gas_table_nm: Vec::new(),
             shape_table: Vec::new(),
             lag_cache: (0.0, 1.0),
+            full_load: c.full_load.clone().unwrap_or_default(),
+            demand_nm: 0.0,
         };
         let step = 4.0 * PI / GAS_TABLE_POINTS as f64;
         e.shape_table = (0..=GAS_TABLE_POINTS)
@@ -146,6 +152,31 @@ impl Engine {
     /// Advances the state machine, the governor and the torque build-up by `dt_s` at crank
     /// speed ω. Called once per integrator substep, before the mechanical step.
     pub fn step_slow(&mut self, fuel_enable: bool, omega_rad_s: f64, dt_s: f64) {
+        self.step_slow_with_demand(fuel_enable, omega_rad_s, 0.0, dt_s);
+    }
+
+    /// Full-load brake torque at a crank speed (the curve's end values beyond its ends); the
+    /// governor's limit when the scenario has no curve.
+    pub fn full_load_nm(&self, omega_rad_s: f64) -> f64 {
+        full_load_at(&self.full_load, crate::rad_s_to_rpm(omega_rad_s)).unwrap_or(self.gov_max_nm)
+    }
+
+    /// Brake torque demanded now.
+    pub fn demand_nm(&self) -> f64 {
+        self.demand_nm
+    }
+
+    /// [`Engine::step_slow`] with a brake-torque demand from the ECU: the mean indicated torque
+    /// follows the larger of the idle governor's command and demand + friction, capped at full
+    /// load + friction, through the torque build-up lag.
+    pub fn step_slow_with_demand(
+        &mut self,
+        fuel_enable: bool,
+        omega_rad_s: f64,
+        demand_nm: f64,
+        dt_s: f64,
+    ) {
+        self.demand_nm = demand_nm.max(0.0);
         self.state = match self.state {
             EngineState::Running if !fuel_enable || omega_rad_s < self.stall_speed_rad_s => {
                 EngineState::Cranking
@@ -175,6 +206,13 @@ impl Engine {
             self.lag_cache = (dt_s, (-dt_s / self.gov_lag_s).exp());
         }
         let a = self.lag_cache.1;
+        let cmd = if self.full_load.is_empty() {
+            cmd
+        } else {
+            let fr = self.friction_nm(omega_rad_s).max(0.0);
+            cmd.max(self.demand_nm + fr)
+                .min(self.full_load_nm(omega_rad_s) + fr)
+        };
         self.indicated_nm = cmd + (self.indicated_nm - cmd) * a;
     }
 
@@ -263,6 +301,20 @@ impl Engine {
 }
 
 /// Wraps an angle into (−2π, 2π].
+/// Linear interpolation in a (rpm, N m) curve, held at its ends; `None` for no curve.
+pub fn full_load_at(curve: &[[f64; 2]], rpm: f64) -> Option<f64> {
+    let (first, last) = (curve.first()?, curve.last()?);
+    if rpm <= first[0] {
+        return Some(first[1]);
+    }
+    if rpm >= last[0] {
+        return Some(last[1]);
+    }
+    let i = curve.iter().position(|p| p[0] > rpm)?;
+    let (a, b) = (curve[i - 1], curve[i]);
+    Some(a[1] + (b[1] - a[1]) * (rpm - a[0]) / (b[0] - a[0]))
+}
+
 fn wrap_4pi(a: f64) -> f64 {
     let four_pi = 4.0 * PI;
     let mut x = a.rem_euclid(four_pi);
@@ -295,6 +347,7 @@ mod tests {
             fire_speed_rpm: 750.0,
             stall_speed_rpm: 300.0,
             idle_speed_rpm: 800.0,
+            full_load: None,
             governor: crate::config::GovernorConfig {
                 kp_nm_s_rad: 1.0,
                 ti_s: 0.3,

@@ -15,6 +15,7 @@ pub mod engine;
 pub mod friction;
 pub mod inverter;
 pub mod slip;
+pub mod vehicle;
 
 use std::f64::consts::PI;
 
@@ -24,6 +25,10 @@ use engine::{Engine, EngineState};
 use friction::{FrictionMode, Stribeck};
 use inverter::Inverter;
 use slip::{BeltForces, Contact, SlipBelt, SlipState};
+use vehicle::{Clutch, Vehicle};
+
+/// Inverter efficiency between DC and shaft power (both directions).
+pub const INVERTER_EFFICIENCY: f64 = 0.92;
 
 /// What the plant receives each I/O period (from the bus, in the end).
 #[derive(Debug, Clone, Copy, Default)]
@@ -34,6 +39,8 @@ pub struct PlantInputs {
     pub inverter_enable: bool,
     /// Fuel and ignition enabled.
     pub fuel_enable: bool,
+    /// Brake torque the ECU demands from the engine (car scenarios).
+    pub engine_torque_request_nm: f64,
 }
 
 /// What the plant reports after a step: true physical values and what its sensors report.
@@ -76,6 +83,31 @@ pub struct PlantOutputs {
     pub span_tension_n: [f64; 2],
     /// Tensioner arm angles from their installed positions (0 without arms).
     pub tensioner_deg: [f64; 2],
+    /// The car, in scenarios with `[vehicle]`.
+    pub vehicle: Option<VehicleOutputs>,
+}
+
+/// What the car reports.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VehicleOutputs {
+    /// Speed.
+    pub speed_kmh: f64,
+    /// Gear (0 neutral).
+    pub gear: u8,
+    /// Clutch code (0 open, 1 slipping, 2 locked).
+    pub clutch: u8,
+    /// Accelerator pedal 0..1.
+    pub pedal: f64,
+    /// Brake on.
+    pub brake: bool,
+    /// Battery state of charge 0..1.
+    pub soc: f64,
+    /// Battery terminal voltage.
+    pub battery_v: f64,
+    /// Battery current (discharge positive).
+    pub battery_a: f64,
+    /// Speed target of the driver.
+    pub target_kmh: f64,
 }
 
 /// The whole plant.
@@ -97,6 +129,11 @@ pub struct Plant {
     slip_ratio: [f64; 2],
     pretension_n: f64,
     r_crank_m: f64,
+    vehicle: Option<Vehicle>,
+    /// External torque on the crank (clutch, or road load when locked) over this substep.
+    crank_ext_nm: f64,
+    /// Inertia the locked clutch adds to the crank.
+    crank_extra_j: f64,
 }
 
 impl Plant {
@@ -135,6 +172,9 @@ impl Plant {
             slip_ratio: [0.0; 2],
             pretension_n: s.belt.slip.pretension_n,
             r_crank_m: s.engine.pulley_radius_m,
+            vehicle: s.vehicle.as_ref().map(Vehicle::new),
+            crank_ext_nm: 0.0,
+            crank_extra_j: 0.0,
         }
     }
 
@@ -190,22 +230,131 @@ impl Plant {
     }
 
     fn substep(&mut self, inputs: &PlantInputs, h: f64) {
-        self.engine
-            .step_slow(inputs.fuel_enable, self.x.omega_ice_rad_s, h);
-        let request = if inputs.inverter_enable {
+        self.engine.step_slow_with_demand(
+            inputs.fuel_enable,
+            self.x.omega_ice_rad_s,
+            inputs.engine_torque_request_nm,
+            h,
+        );
+        let mut request = if inputs.inverter_enable {
             inputs.torque_request_nm
         } else {
             0.0
         };
+        if let Some(v) = &mut self.vehicle {
+            let running = self.engine.state() == EngineState::Running;
+            v.step_driver(self.t_s, self.x.omega_ice_rad_s, running, h);
+            // The battery limits what the inverter may draw or feed.
+            let (dis_w, ch_w) = v.dc_power_limits_w();
+            let w = self.x.omega_bsg_rad_s.abs().max(10.0);
+            request = request.clamp(
+                -ch_w / (INVERTER_EFFICIENCY * w),
+                dis_w * INVERTER_EFFICIENCY / w,
+            );
+        }
         let m_bsg = self
             .inverter
             .step_torque(request, self.x.omega_bsg_rad_s, h);
+        self.couple_vehicle();
         if let Some(belt) = self.slip {
             self.substep_slip(&belt, m_bsg, h);
-            self.t_s += h;
-            self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
+        } else {
+            self.substep_two_mass(m_bsg, h);
+        }
+        self.t_s += h;
+        self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
+        self.after_vehicle(h);
+    }
+
+    /// Clutch torque on the crank for this substep (held over it, like the other slow states),
+    /// or with the clutch locked the car's inertia and road load referred to the crank.
+    fn couple_vehicle(&mut self) {
+        self.crank_ext_nm = 0.0;
+        self.crank_extra_j = 0.0;
+        // What drives the crank now (belt and engine), for the lock-up test.
+        let drive = self.belt_torque_nm()
+            + self
+                .engine
+                .crank_torque_nm(self.x.theta_crank_rad, self.x.omega_ice_rad_s);
+        let Some(v) = &mut self.vehicle else {
+            return;
+        };
+        let ratio = v.ratio();
+        if ratio == 0.0 {
+            v.clutch = Clutch::Open;
             return;
         }
+        let eta = v.cfg.driveline_efficiency;
+        let load_crank = v.road_load_n(v.v_m_s) * v.cfg.wheel_radius_m / (ratio * eta);
+        let rpm = crate::rad_s_to_rpm(self.x.omega_ice_rad_s);
+        let cap = v.clutch_capacity_nm(self.t_s, rpm);
+        if v.clutch == Clutch::Locked {
+            // Torque the clutch must carry to keep both sides together.
+            let jv = v.inertia_at_crank_kg_m2();
+            let jc = self.mech.j_ice_kg_m2;
+            let carried = (jv * drive + jc * load_crank) / (jc + jv);
+            if carried.abs() > cap {
+                v.clutch = Clutch::Slipping {
+                    since_s: self.t_s - 1e9,
+                    ramp_s: 1.0,
+                };
+            } else {
+                self.crank_extra_j = jv;
+                self.crank_ext_nm = load_crank;
+                return;
+            }
+        }
+        if let Clutch::Slipping { .. } = v.clutch {
+            let dw = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);
+            self.crank_ext_nm = cap * dw.signum();
+        }
+    }
+
+    /// The car's speed over the substep just done, lock-up, and the battery.
+    fn after_vehicle(&mut self, h: f64) {
+        let p_dc = {
+            let p = self.inverter.torque_nm() * self.x.omega_bsg_rad_s;
+            if p >= 0.0 {
+                p / INVERTER_EFFICIENCY
+            } else {
+                p * INVERTER_EFFICIENCY
+            }
+        };
+        let jc = self.mech.j_ice_kg_m2;
+        let Some(v) = &mut self.vehicle else {
+            return;
+        };
+        v.step_battery(p_dc, h);
+        let ratio = v.ratio();
+        let r = v.cfg.wheel_radius_m;
+        if v.clutch == Clutch::Locked && ratio > 0.0 {
+            v.v_m_s = (self.x.omega_ice_rad_s * r / ratio).max(0.0);
+            return;
+        }
+        let m_eff = v.cfg.mass_kg + v.cfg.wheel_inertia_kg_m2 / (r * r);
+        let drive_n = if ratio > 0.0 {
+            self.crank_ext_nm * ratio * v.cfg.driveline_efficiency / r
+        } else {
+            0.0
+        };
+        let before = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);
+        v.v_m_s = (v.v_m_s + h * (drive_n - v.road_load_n(v.v_m_s)) / m_eff).max(0.0);
+        if let Clutch::Slipping { .. } = v.clutch {
+            let after = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);
+            let rpm = crate::rad_s_to_rpm(self.x.omega_ice_rad_s);
+            if before * after <= 0.0 && v.clutch_capacity_nm(self.t_s, rpm) > 0.0 {
+                // Speeds met: lock, sharing the momentum.
+                let jv = v.inertia_at_crank_kg_m2();
+                let w_in = v.input_speed_rad_s(v.v_m_s);
+                let w = (jc * self.x.omega_ice_rad_s + jv * w_in) / (jc + jv);
+                self.x.omega_ice_rad_s = w;
+                v.v_m_s = w * r / ratio;
+                v.clutch = Clutch::Locked;
+            }
+        }
+    }
+
+    fn substep_two_mass(&mut self, m_bsg: f64, h: f64) {
         let applied = m_bsg - self.mech.belt_torque_nm(&self.x) / self.mech.ratio;
         let mode = self.friction.mode(self.x.omega_bsg_rad_s, applied);
         self.last_mode = mode;
@@ -217,9 +366,16 @@ impl Plant {
             };
             let eng = self
                 .engine
-                .crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s);
+                .crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s)
+                - self.crank_ext_nm;
             let d = self.mech.derivatives(x, m_bsg, friction_nm, eng);
-            [d[0], d[1], d[2], x.omega_ice_rad_s]
+            let jc = self.mech.j_ice_kg_m2;
+            [
+                d[0],
+                d[1],
+                d[2] * jc / (jc + self.crank_extra_j),
+                x.omega_ice_rad_s,
+            ]
         };
         let add = |x: &MechState, k: &[f64; 4], s: f64| MechState {
             twist_rad: x.twist_rad + s * k[0],
@@ -245,8 +401,6 @@ impl Plant {
         }
         x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
         self.x = x;
-        self.t_s += h;
-        self.inverter.step_speed_report(self.x.omega_bsg_rad_s, h);
     }
 
     /// One RK4 substep of the slip model: contact and BSG-bearing modes and μ fixed from the
@@ -269,6 +423,7 @@ impl Plant {
         self.last_mode = mode;
         let friction = self.friction;
         let engine = &self.engine;
+        let (ext, extra_j) = (self.crank_ext_nm, self.crank_extra_j);
         let deriv = |x: &MechState, st: &SlipState| -> ([f64; 3], SlipState) {
             let (sb, sc) = surf(x);
             let f = belt.forces(st, sb, sc, contact, mu);
@@ -277,11 +432,11 @@ impl Plant {
                 FrictionMode::Stuck => m_bsg - rb * d,
                 FrictionMode::Slipping(dir) => dir * friction.magnitude_nm(x.omega_bsg_rad_s),
             };
-            let eng = engine.crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s);
+            let eng = engine.crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s) - ext;
             (
                 [
                     (m_bsg - rb * d - friction_nm) / jb,
-                    (rc * d + eng) / jc,
+                    (rc * d + eng) / (jc + extra_j),
                     x.omega_ice_rad_s,
                 ],
                 belt.derivatives(st, &f),
@@ -393,6 +548,17 @@ impl Plant {
                 }),
                 None => [0.0; 2],
             },
+            vehicle: self.vehicle.as_ref().map(|v| VehicleOutputs {
+                speed_kmh: v.v_m_s * 3.6,
+                gear: v.gear as u8,
+                clutch: v.clutch.code(),
+                pedal: v.pedal,
+                brake: v.brake,
+                soc: v.soc,
+                battery_v: v.battery_v,
+                battery_a: v.battery_a,
+                target_kmh: v.target_kmh(self.t_s),
+            }),
         }
     }
 

@@ -108,6 +108,20 @@ pub struct TraceRow {
     pub span_tension_n: [f64; 2],
     /// Tensioner arm angles (span 1, span 2).
     pub tensioner_deg: [f64; 2],
+    /// Vehicle speed (0 without a car).
+    pub vehicle_speed_kmh: f64,
+    /// Driver's speed target.
+    pub target_kmh: f64,
+    /// Gear.
+    pub gear: u8,
+    /// Clutch code (0 open, 1 slipping, 2 locked).
+    pub clutch: u8,
+    /// Accelerator pedal.
+    pub pedal_pct: f64,
+    /// Battery state of charge.
+    pub soc_pct: f64,
+    /// Brake torque the engine is asked for.
+    pub engine_request_nm: f64,
 }
 
 impl TraceRow {
@@ -150,7 +164,83 @@ impl TraceRow {
             slip_crank_pct: po.slip_crank_pct,
             span_tension_n: po.span_tension_n,
             tensioner_deg: po.tensioner_deg,
+            vehicle_speed_kmh: po.vehicle.map_or(0.0, |v| v.speed_kmh),
+            target_kmh: po.vehicle.map_or(0.0, |v| v.target_kmh),
+            gear: po.vehicle.map_or(0, |v| v.gear),
+            clutch: po.vehicle.map_or(0, |v| v.clutch),
+            pedal_pct: po.vehicle.map_or(0.0, |v| 100.0 * v.pedal),
+            soc_pct: po.vehicle.map_or(0.0, |v| 100.0 * v.soc),
+            engine_request_nm: applied.engine_torque_request_nm,
         }
+    }
+}
+
+/// Figures of a drive.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleSummary {
+    /// Top speed reached.
+    pub max_speed_kmh: f64,
+    /// Speed at the end.
+    pub final_speed_kmh: f64,
+    /// State of charge at the start and end (%).
+    pub soc_start_pct: f64,
+    /// At the end.
+    pub soc_end_pct: f64,
+    /// Time in each drive state (boost, fill, recuperation, engine-off), s.
+    pub boost_s: f64,
+    /// Time filling.
+    pub fill_s: f64,
+    /// Time recuperating.
+    pub recuperation_s: f64,
+    /// Time with the engine stopped by start/stop.
+    pub engine_off_s: f64,
+    /// Automatic engine stops and BSG restarts.
+    pub engine_stops: u32,
+    /// Upshifts.
+    pub upshifts: u32,
+}
+
+impl VehicleSummary {
+    /// From a car trace; with the 10 → 80 km/h launch time if it happened.
+    pub fn of(trace: &[TraceRow]) -> (Self, Option<f64>) {
+        let first = trace.first().copied().unwrap_or_default();
+        let last = trace.last().copied().unwrap_or_default();
+        let mut v = VehicleSummary {
+            max_speed_kmh: 0.0,
+            final_speed_kmh: last.vehicle_speed_kmh,
+            soc_start_pct: first.soc_pct,
+            soc_end_pct: last.soc_pct,
+            boost_s: 0.0,
+            fill_s: 0.0,
+            recuperation_s: 0.0,
+            engine_off_s: 0.0,
+            engine_stops: 0,
+            upshifts: 0,
+        };
+        for w in trace.windows(2) {
+            let (a, b) = (&w[0], &w[1]);
+            let dt = b.t_s - a.t_s;
+            v.max_speed_kmh = v.max_speed_kmh.max(b.vehicle_speed_kmh);
+            match b.ecu_state {
+                6 => v.boost_s += dt,
+                7 => v.fill_s += dt,
+                8 => v.recuperation_s += dt,
+                9 => v.engine_off_s += dt,
+                _ => {}
+            }
+            v.engine_stops += u32::from(b.ecu_state == 9 && a.ecu_state != 9);
+            v.upshifts += u32::from(b.gear > a.gear && a.gear > 0);
+        }
+        // From the later of the last time below 10 km/h and the driver's request for more than
+        // 10 km/h (a car creeping at 10.5 km/h starts when asked), to the first time at 80.
+        let t80 = trace.iter().position(|r| r.vehicle_speed_kmh >= 80.0);
+        let launch = t80.and_then(|i| {
+            let below = trace[..i].iter().rposition(|r| r.vehicle_speed_kmh < 10.0);
+            let asked = trace[..i].iter().rposition(|r| r.target_kmh <= 10.0);
+            let t10 = below.max(asked)?;
+            Some(trace[i].t_s - trace[t10].t_s)
+        });
+        (v, launch)
     }
 }
 
@@ -259,6 +349,15 @@ pub struct Summary {
     /// Slip and span tensions, for `belt.model = "slip"`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub belt: Option<BeltSummary>,
+    /// Launch: from the last time below 10 km/h to the first at 80 km/h (car scenarios).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub time_10_80_kmh_s: Option<f64>,
+    /// Launch: mean acceleration over that interval, (80 − 10) km/h / time.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_accel_10_80_m_s2: Option<f64>,
+    /// The drive, for car scenarios.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<VehicleSummary>,
     /// Frames, rejections and timing of both nodes (DBC link only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bus: Option<BusReport>,
@@ -360,16 +459,28 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
             let wall = Instant::now();
             for tick in 0..n_ticks {
                 if tick % ecu_every == 0 {
-                    let inp = EcuInputs::fresh(
+                    let mut inp = EcuInputs::fresh(
                         po.reported_bsg_speed_rad_s,
                         po.omega_ice_rad_s,
                         po.engine_state == Some(EngineState::Running),
                     );
+                    // The car's values as the DBC would carry them, straight.
+                    inp.drive = po.vehicle.map(|v| crate::ecu::hybrid::DriveInputs {
+                        pedal: v.pedal,
+                        brake: v.brake,
+                        speed_kmh: v.speed_kmh,
+                        clutch: v.clutch,
+                        soc: v.soc,
+                        engine_torque_nm: po.engine_indicated_nm
+                            - plant.engine().friction_nm(po.omega_ice_rad_s),
+                        valid: true,
+                    });
                     let out = ecu.step(&inp, s.ecu.cycle_s);
                     let cmd = PlantInputs {
                         torque_request_nm: out.torque_request_nm,
                         inverter_enable: out.inverter_enable,
                         fuel_enable: out.fuel_enable,
+                        engine_torque_request_nm: out.engine_torque_request_nm,
                     };
                     pending.push_back((
                         tick + delay_ticks,
@@ -550,7 +661,12 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
     if r.release.is_none() {
         warnings.push("speed control was never released (the engine did not take over)".into());
     }
+    let drive = s.vehicle.as_ref().map(|_| VehicleSummary::of(trace));
+    let launch = drive.as_ref().and_then(|d| d.1);
     Summary {
+        time_10_80_kmh_s: launch,
+        mean_accel_10_80_m_s2: launch.map(|t| (80.0 - 10.0) / 3.6 / t),
+        vehicle: drive.map(|d| d.0),
         belt: (s.belt.model == crate::config::BeltModel::Slip).then(|| BeltSummary::of(trace)),
         scenario: s.scenario.name.clone(),
         tuning,

@@ -6,10 +6,10 @@ use std::path::Path;
 use super::{SimRun, TraceRow};
 
 /// Header of trace.csv; one column per [`TraceRow`] field, units in the names.
-pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated,bsg_friction_nm,rigid_belt_torque_nm,slip_bsg_pct,slip_crank_pct,span1_tension_n,span2_tension_n,tensioner1_deg,tensioner2_deg";
+pub const TRACE_HEADER: &str = "t_s,bsg_speed_rpm,crank_speed_rpm,bsg_speed_crank_side_rpm,speed_ref_crank_side_rpm,torque_request_nm,bsg_torque_nm,belt_torque_nm,engine_torque_nm,engine_indicated_nm,twist_rad,crank_angle_rad,torque_limit_nm,ecu_state,engine_state,bsg_stuck,saturated,bsg_friction_nm,rigid_belt_torque_nm,slip_bsg_pct,slip_crank_pct,span1_tension_n,span2_tension_n,tensioner1_deg,tensioner2_deg,vehicle_speed_kmh,target_kmh,gear,clutch,pedal_pct,soc_pct,engine_request_nm";
 
 /// Columns of trace.csv.
-pub const TRACE_COLUMNS: usize = 25;
+pub const TRACE_COLUMNS: usize = 32;
 
 /// Writes trace rows as CSV (belt ratio `ratio` for the crank-side BSG speed).
 pub fn write_trace_csv(path: &Path, rows: &[TraceRow], ratio: f64) -> std::io::Result<()> {
@@ -27,7 +27,7 @@ pub fn write_trace_row(w: &mut impl Write, r: &TraceRow, ratio: f64) -> std::io:
     {
         writeln!(
             w,
-            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{},{:.4},{:.4},{:.3},{:.3},{:.2},{:.2},{:.3},{:.3}",
+            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.4},{:.4},{:.4},{:.4},{:.4},{:.7},{:.5},{:.3},{},{},{},{},{:.4},{:.4},{:.3},{:.3},{:.2},{:.2},{:.3},{:.3},{:.3},{:.2},{},{},{:.1},{:.2},{:.2}",
             r.t_s,
             rpm(r.omega_bsg_rad_s),
             rpm(r.omega_ice_rad_s),
@@ -53,6 +53,13 @@ pub fn write_trace_row(w: &mut impl Write, r: &TraceRow, ratio: f64) -> std::io:
             r.span_tension_n[1],
             r.tensioner_deg[0],
             r.tensioner_deg[1],
+            r.vehicle_speed_kmh,
+            r.target_kmh,
+            r.gear,
+            r.clutch,
+            r.pedal_pct,
+            r.soc_pct,
+            r.engine_request_nm,
         )
     }
 }
@@ -92,6 +99,13 @@ pub fn read_trace_csv(path: &Path, ratio: f64) -> std::io::Result<(Vec<TraceRow>
             slip_crank_pct: v[20],
             span_tension_n: [v[21], v[22]],
             tensioner_deg: [v[23], v[24]],
+            vehicle_speed_kmh: v[25],
+            target_kmh: v[26],
+            gear: v[27] as u8,
+            clutch: v[28] as u8,
+            pedal_pct: v[29],
+            soc_pct: v[30],
+            engine_request_nm: v[31],
         });
     }
     Ok((rows, bad))

@@ -137,7 +137,9 @@ def test_can_utils_see_replay_and_decode_the_bench_log(bsg_hil, root):
     duration_s = 0.8  # config/engine-start.toml
     for name, n in sent.items():
         cycle_s = db.get_message_by_name(name).cycle_time / 1000
-        assert abs(n - duration_s / cycle_s) <= 1, (name, n)
+        # The ECU's last word on exit: its safe torque request, three cycles (hil_cmd).
+        extra = 3 if name == "ECU_TorqueReq" else 0
+        assert abs(n - duration_s / cycle_s - extra) <= 1, (name, n)
     # canplayer replays our log onto the second interface; candump there sees the same frames.
     other = "vcan1"
     replayed = outdir / "candump-replayed.log"
