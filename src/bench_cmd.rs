@@ -417,6 +417,8 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
         "t_750rpm_diff_pct": pct(b.t_750rpm_s, o.t_750rpm_s),
         "start_vibration_diff_pct": pct(b.start_vibration_nm, o.start_vibration_nm),
         "crank_speed_rms_diff_rpm": crank_rms_diff_rpm(&run.trace, &offline.trace),
+        "time_10_80_kmh_s": {"bench": b.time_10_80_kmh_s, "sim": o.time_10_80_kmh_s},
+        "time_10_80_diff_pct": pct(b.time_10_80_kmh_s, o.time_10_80_kmh_s),
     });
     output::write_json(&a.out.join("comparison.json"), &cmp)?;
     println!(

@@ -91,6 +91,16 @@ enum Cmd {
         #[command(subcommand)]
         cmd: DbcCmd,
     },
+    /// Overlay the drives of several runs (their trace.csv) in one plot like the paper's
+    /// Fig. 17: vehicle speed, engine speed, BSG torque and state of charge against time.
+    PlotDrive {
+        /// Output SVG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Run directories (each with trace.csv), as written by `sim` or `bench`.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+    },
     /// Print the tunings computed for a scenario and their discrete-time stability, as JSON.
     Tuning {
         /// Scenario file (TOML).
@@ -209,6 +219,27 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             } => dbc_cmd::encode(&dbc, &message, &signals, raw),
             DbcCmd::Bench { dbc, frames } => dbc_cmd::bench(&dbc, frames.max(1)),
         },
+        Cmd::PlotDrive { out, runs } => {
+            let mut loaded = Vec::new();
+            for dir in &runs {
+                let (trace, _) = sim::output::read_trace_csv(&dir.join("trace.csv"), 1.0)
+                    .with_context(|| format!("reading {}", dir.join("trace.csv").display()))?;
+                if trace.iter().all(|r| r.vehicle_speed_kmh == 0.0) {
+                    anyhow::bail!("{}: no vehicle in this run", dir.display());
+                }
+                let name = dir
+                    .file_name()
+                    .map_or("run".into(), |n| n.to_string_lossy().into_owned());
+                loaded.push((name, trace));
+            }
+            let refs: Vec<(&str, &[sim::TraceRow])> = loaded
+                .iter()
+                .map(|(n, t)| (n.as_str(), t.as_slice()))
+                .collect();
+            sim::plot::drive(&out, &refs).map_err(anyhow::Error::msg)?;
+            println!("plot: {}", out.display());
+            Ok(())
+        }
         Cmd::Tuning { scenario, set } => {
             let s = Scenario::load(&scenario, &set)?;
             let mut v = Vec::new();

@@ -2,6 +2,9 @@
 //! BSG, torque boost, torque filling, recuperation and start/stop. Pure: [`split`] maps what
 //! the ECU has received to the two torque requests and the drive state.
 //!
+//! The BSG request is then rate-limited (`torque_rate_nm_s`) by the ECU: a torque step would
+//! ring the belt mode, which nothing damps in torque mode.
+//!
 //! The driver's demand at the crank is `pedal · (T_FL(n) + i · M_avail)` with boost on, or
 //! `pedal · T_FL(n)` without (T_FL: the engine's full-load brake torque, the ECU's copy of the
 //! calibration; M_avail: the BSG's torque within its torque and power limits and the battery's
@@ -42,6 +45,9 @@ pub struct HybridConfig {
     pub stop_delay_s: f64,
     /// Start/stop enabled.
     pub start_stop: bool,
+    /// Rate limit of the BSG torque request in the drive states: steps would ring the belt's
+    /// mode (Ω01 ≈ 20 Hz), which nothing damps in torque mode.
+    pub torque_rate_nm_s: f64,
 }
 
 impl Default for HybridConfig {
@@ -56,6 +62,7 @@ impl Default for HybridConfig {
             recuperation_max_soc: 0.9,
             stop_delay_s: 1.0,
             start_stop: true,
+            torque_rate_nm_s: 500.0,
         }
     }
 }
@@ -107,7 +114,7 @@ pub fn split(c: &HybridConfig, d: &DriveInputs, l: &Limits) -> Split {
     let m_avail = if boost_ok { l.bsg_max_nm } else { 0.0 };
     let demand = d.pedal.clamp(0.0, 1.0) * (l.full_load_nm + l.ratio * m_avail);
     let engine = demand.min(l.full_load_nm);
-    if d.pedal < 0.02 {
+    if d.pedal < 0.01 {
         let regen_ok =
             d.clutch == 2 && d.speed_kmh > c.recuperation_min_kmh && d.soc < c.recuperation_max_soc;
         if regen_ok {

@@ -203,6 +203,7 @@ pub struct Ecu {
     hybrid: Option<hybrid::HybridConfig>,
     full_load: Vec<[f64; 2]>,
     standing_since_s: Option<f64>,
+    drive_torque_nm: f64,
 }
 
 impl Ecu {
@@ -241,6 +242,7 @@ impl Ecu {
                 .map(|_| s.ecu.hybrid.clone().unwrap_or_default()),
             full_load: s.engine.full_load.clone().unwrap_or_default(),
             standing_since_s: None,
+            drive_torque_nm: 0.0,
         })
     }
 
@@ -383,10 +385,15 @@ impl Ecu {
                     let sp = hybrid::split(c, &d, &lim);
                     self.state = sp.state;
                     out.state = sp.state;
-                    out.torque_request_nm = sp.bsg_nm;
+                    let step = c.torque_rate_nm_s * dt_s;
+                    self.drive_torque_nm = sp
+                        .bsg_nm
+                        .clamp(self.drive_torque_nm - step, self.drive_torque_nm + step);
+                    out.torque_request_nm = self.drive_torque_nm;
                     out.engine_torque_request_nm = sp.engine_nm;
                 } else {
                     // No usable drive inputs: no assistance; the engine idles.
+                    self.drive_torque_nm = 0.0;
                     self.state = EcuState::Running;
                     out.state = EcuState::Running;
                 }
@@ -451,6 +458,7 @@ impl Ecu {
     }
 
     fn begin_crank(&mut self, t: f64) -> EcuState {
+        self.drive_torque_nm = 0.0;
         self.started_once = true;
         self.crank_t0 = t;
         self.ref_rad_s = 0.0;

@@ -178,6 +178,11 @@ impl Plant {
         }
     }
 
+    /// The car, when the scenario has one (tests, initial conditions).
+    pub fn vehicle_mut(&mut self) -> Option<&mut Vehicle> {
+        self.vehicle.as_mut()
+    }
+
     /// The slip belt, when the scenario selects it.
     pub fn slip_belt(&self) -> Option<&SlipBelt> {
         self.slip.as_ref()
@@ -271,6 +276,9 @@ impl Plant {
     fn couple_vehicle(&mut self) {
         self.crank_ext_nm = 0.0;
         self.crank_extra_j = 0.0;
+        if self.vehicle.is_none() {
+            return;
+        }
         // What drives the crank now (belt and engine), for the lock-up test.
         let drive = self.belt_torque_nm()
             + self
@@ -312,6 +320,9 @@ impl Plant {
 
     /// The car's speed over the substep just done, lock-up, and the battery.
     fn after_vehicle(&mut self, h: f64) {
+        if self.vehicle.is_none() {
+            return;
+        }
         let p_dc = {
             let p = self.inverter.torque_nm() * self.x.omega_bsg_rad_s;
             if p >= 0.0 {

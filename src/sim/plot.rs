@@ -165,3 +165,67 @@ fn draw_panels(
     }
     Ok(())
 }
+
+/// Like the paper's Fig. 17: several drives overlaid, one colour per run: vehicle speed, crank
+/// speed, BSG torque and state of charge against time.
+pub fn drive(path: &Path, runs: &[(&str, &[super::TraceRow])]) -> Result<(), String> {
+    let root = SVGBackend::new(path, (900, 1000)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let colours = [RED, BLUE, GREEN, MAGENTA, BLACK, CYAN];
+    let t_max = runs
+        .iter()
+        .flat_map(|(_, r)| r.iter().map(|x| x.t_s))
+        .fold(1e-3, f64::max);
+    type Get = fn(&super::TraceRow) -> f64;
+    let panels: [(&str, Get); 4] = [
+        ("vehicle speed [km/h]", |r| r.vehicle_speed_kmh),
+        ("crank speed [rpm]", |r| {
+            crate::rad_s_to_rpm(r.omega_ice_rad_s)
+        }),
+        ("BSG torque [N m]", |r| r.bsg_torque_nm),
+        ("battery state of charge [%]", |r| r.soc_pct),
+    ];
+    let areas = root.split_evenly((panels.len(), 1));
+    for (area, (label, get)) in areas.iter().zip(panels) {
+        let (lo, hi) = runs
+            .iter()
+            .flat_map(|(_, r)| r.iter().map(get))
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(v), b.max(v))
+            });
+        let (lo, hi) = if hi > lo {
+            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        } else {
+            (lo - 1.0, lo + 1.0)
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(55)
+            .caption(label, ("sans-serif", 15))
+            .build_cartesian_2d(0.0..t_max, lo..hi)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for (k, (name, rows)) in runs.iter().enumerate() {
+            let c = colours[k % colours.len()];
+            chart
+                .draw_series(LineSeries::new(rows.iter().map(|r| (r.t_s, get(r))), &c))
+                .map_err(|e| e.to_string())?
+                .label(*name)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present().map_err(|e| e.to_string())
+}

@@ -70,6 +70,30 @@ def test_bench_engine_start_matches_the_offline_sim(bsg_hil, root):
 
 
 @needs_vcan
+def test_launch_over_can_matches_the_offline_run(bsg_hil, root):
+    """The vehicle launch (boost at 2500 rpm) with plant and ECU as real-time processes over the
+    interface: the car, the driver, the battery and the torque split all pass through the DBC's
+    frames; the 10 -> 80 km/h time must agree with the offline run within 5 %."""
+    out = root / "target" / "can-tests" / "launch"
+    shutil.rmtree(out, ignore_errors=True)
+    p = subprocess.run(
+        [str(bsg_hil), "bench", "config/launch.toml", "--iface", IFACE, "--out", str(out),
+         "--set", "scenario.duration_s=22"],
+        cwd=root, capture_output=True, text=True, timeout=900,
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
+    c = json.loads((out / "comparison.json").read_text())
+    t = json.loads((out / "timing.json").read_text())
+    s = json.loads((out / "summary.json").read_text())
+    print(f"\nlaunch over CAN: 10-80 km/h {c['time_10_80_kmh_s']}, diff {c['time_10_80_diff_pct']:.3f} %, "
+          f"missed deadlines {t['missed_deadlines']}, frames rejected {t['frames_rejected']}")
+    assert c["time_10_80_kmh_s"]["bench"] is not None
+    assert abs(c["time_10_80_diff_pct"]) <= 5.0, c
+    assert s["vehicle"]["boost_s"] > 5.0 and s["bus"]["ecu"]["safe_entries"] == 0
+    assert t["frames_rejected"] == 0, t
+
+
+@needs_vcan
 def test_ecu_killed_mid_crank_inverter_torque_zero_within_timeout_plus_a_cycle(bsg_hil, root):
     db = cantools.database.load_file(root / "dbc/bsg_p0.dbc")
     out = run_bench(bsg_hil, root, "kill-ecu", "--kill-ecu-at", "0.06")

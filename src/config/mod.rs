@@ -1,0 +1,247 @@
+//! Scenario configuration: the TOML file a user edits, its `include`s and `--set` overrides.
+//!
+//! A scenario file describes the plant (BSG, belt, friction, inverter, engine), the ECU (cycle,
+//! loop delay, tuning) and the run (duration, integrator substep). Loading goes in four steps,
+//! each of which reports errors naming the file and the dotted key:
+//! 1. parse the file as TOML (syntax errors carry line and column);
+//! 2. resolve `include = "other.toml"` (relative to the including file; the including file's
+//!    keys win, tables merge key by key);
+//! 3. apply `--set key=value` overrides (`value` is read as a TOML literal, else as a string);
+//! 4. deserialize into typed structs (unknown keys and wrong types are errors) and validate
+//!    ranges (no negative inertia, substep fast enough, ...).
+//!
+//! Every key is documented in `config/README.md`.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// A configuration error, always naming the file and, where there is one, the dotted key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML.
+    #[error("{file}: TOML syntax error: {message}")]
+    Syntax {
+        /// The file.
+        file: PathBuf,
+        /// The parser's message, with line and column.
+        message: String,
+    },
+    /// A key is unknown, missing, of the wrong type or out of range.
+    #[error("{file}: key `{key}`: {message}")]
+    Key {
+        /// The file (the top-level scenario file for merged keys).
+        file: PathBuf,
+        /// Dotted key name.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A `--set` argument is not of the form `key=value`.
+    #[error("--set `{0}`: expected key=value with a dotted key, e.g. ecu.cycle_s=0.002")]
+    BadOverride(String),
+}
+
+/// The whole scenario.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Path of another scenario file this one builds on (resolved at load time).
+    #[serde(default, skip_serializing)]
+    pub include: Option<String>,
+    /// Run description.
+    pub scenario: RunConfig,
+    /// Offline integrator settings.
+    pub sim: SimConfig,
+    /// BSG rotor and pulley.
+    pub bsg: BsgConfig,
+    /// Belt between BSG and crank pulleys.
+    pub belt: BeltConfig,
+    /// Stribeck friction at the BSG.
+    pub friction: FrictionConfig,
+    /// The 48 V inverter.
+    pub inverter: InverterConfig,
+    /// The engine.
+    pub engine: EngineConfig,
+    /// The ECU under test.
+    pub ecu: EcuConfig,
+    /// How plant and ECU exchange data (frames over a DBC, or directly).
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Real-time settings of the `plant` and `ecu` processes.
+    #[serde(default)]
+    pub rt: crate::rt::RtSettings,
+    /// Safety limits of the inverter state machine and the ECU's plausibility checks.
+    #[serde(default)]
+    pub safety: crate::node::safety::SafetyConfig,
+    /// The car behind the crank (launch and drive-cycle scenarios).
+    #[serde(default)]
+    pub vehicle: Option<crate::plant::vehicle::VehicleConfig>,
+}
+
+pub use bus::*;
+pub use tables::*;
+
+mod bus;
+mod tables;
+mod validate;
+
+impl Scenario {
+    /// Loads a scenario file, resolving includes and applying `--set` overrides.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Scenario, ConfigError> {
+        let mut table = load_table(path, 0)?;
+        for ov in overrides {
+            apply_override(&mut table, ov)?;
+        }
+        let mut s = Self::from_table(path, table)?;
+        if s.bus.dbc.is_relative() {
+            s.bus.dbc = path.parent().unwrap_or(Path::new(".")).join(&s.bus.dbc);
+        }
+        Ok(s)
+    }
+
+    /// Deserializes and validates an already merged table (`file` is used in messages).
+    pub fn from_table(file: &Path, table: toml::Table) -> Result<Scenario, ConfigError> {
+        let scenario: Scenario = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| ConfigError::Key {
+                file: file.to_path_buf(),
+                key: e.path().to_string(),
+                message: e.inner().message().to_string(),
+            })?;
+        scenario
+            .validate()
+            .map_err(|(key, message)| ConfigError::Key {
+                file: file.to_path_buf(),
+                key: key.to_string(),
+                message,
+            })?;
+        Ok(scenario)
+    }
+
+    /// Belt ratio i = r_ICE / r_BSG.
+    pub fn ratio(&self) -> f64 {
+        self.engine.pulley_radius_m / self.bsg.pulley_radius_m
+    }
+}
+
+const MAX_INCLUDE_DEPTH: usize = 8;
+
+/// Reads a TOML file and resolves its `include` chain into one table.
+pub fn load_table(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        file: path.to_path_buf(),
+        source,
+    })?;
+    let mut table: toml::Table =
+        text.parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax {
+                file: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+    let Some(inc) = table.remove("include") else {
+        return Ok(table);
+    };
+    let key_err = |message: String| ConfigError::Key {
+        file: path.to_path_buf(),
+        key: "include".into(),
+        message,
+    };
+    let inc = inc
+        .as_str()
+        .ok_or_else(|| key_err("must be a string (a path)".into()))?;
+    if depth >= MAX_INCLUDE_DEPTH {
+        return Err(key_err(format!(
+            "includes nested deeper than {MAX_INCLUDE_DEPTH} (a cycle?)"
+        )));
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(inc);
+    let mut base = load_table(&base_path, depth + 1)?;
+    merge(&mut base, table);
+    Ok(base)
+}
+
+/// Merges `top` into `base`, key by key; tables merge recursively, other values replace.
+fn merge(base: &mut toml::Table, top: toml::Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Applies one `key=value` override. The value is read as a TOML literal (`0.002`, `true`,
+/// `"stiff"`), and as a bare string if it is not one (`stiff`).
+pub fn apply_override(table: &mut toml::Table, ov: &str) -> Result<(), ConfigError> {
+    let (key, raw) = ov
+        .split_once('=')
+        .ok_or_else(|| ConfigError::BadOverride(ov.to_string()))?;
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(ConfigError::BadOverride(ov.to_string()));
+    }
+    let value = match format!("v = {raw}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.trim().to_string()),
+    };
+    let mut cur = table;
+    for p in &parts[..parts.len() - 1] {
+        let entry = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match entry {
+            toml::Value::Table(t) => t,
+            _ => {
+                return Err(ConfigError::Key {
+                    file: PathBuf::from("--set"),
+                    key: key.to_string(),
+                    message: format!("`{p}` is a value, not a table"),
+                })
+            }
+        };
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn override_parses_literals_and_bare_strings() {
+        let mut t = toml::Table::new();
+        apply_override(&mut t, "ecu.cycle_s=0.002").unwrap();
+        apply_override(&mut t, "ecu.tuning=stiff").unwrap();
+        apply_override(&mut t, "a.b.c=true").unwrap();
+        assert_eq!(t["ecu"]["cycle_s"].as_float(), Some(0.002));
+        assert_eq!(t["ecu"]["tuning"].as_str(), Some("stiff"));
+        assert_eq!(t["a"]["b"]["c"].as_bool(), Some(true));
+        assert!(matches!(
+            apply_override(&mut t, "nokey"),
+            Err(ConfigError::BadOverride(_))
+        ));
+        assert!(apply_override(&mut t, "ecu.cycle_s.x=1").is_err());
+    }
+
+    #[test]
+    fn merge_is_key_by_key() {
+        let mut base: toml::Table = "[a]\nx = 1\ny = 2\n".parse().unwrap();
+        let top: toml::Table = "[a]\ny = 3\n[b]\nz = 4\n".parse().unwrap();
+        merge(&mut base, top);
+        assert_eq!(base["a"]["x"].as_integer(), Some(1));
+        assert_eq!(base["a"]["y"].as_integer(), Some(3));
+        assert_eq!(base["b"]["z"].as_integer(), Some(4));
+    }
+}

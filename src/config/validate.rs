@@ -1,0 +1,228 @@
+//! Range checks of a loaded scenario that the types cannot express.
+
+use super::*;
+
+impl Scenario {
+    /// Range checks that types cannot express. Returns the offending key and why.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let mut v = Validator::default();
+        v.pos("scenario.duration_s", self.scenario.duration_s);
+        v.min("sim.substep_hz", self.sim.substep_hz, 10_000.0);
+        v.pos("sim.trace_period_s", self.sim.trace_period_s);
+        v.pos("bsg.inertia_kg_m2", self.bsg.inertia_kg_m2);
+        v.pos("bsg.pulley_radius_m", self.bsg.pulley_radius_m);
+        v.pos("belt.stiffness_n_m", self.belt.stiffness_n_m);
+        v.non_neg("belt.damping_n_s_m", self.belt.damping_n_s_m);
+        if let Some(veh) = &self.vehicle {
+            if let Err((k, m)) = veh.validate() {
+                v.fail(k, m);
+            }
+            if self.engine.full_load.is_none() {
+                v.fail(
+                    "engine.full_load",
+                    "a scenario with [vehicle] needs the engine's full-load curve".into(),
+                );
+            }
+        }
+        if let Some(fl) = &self.engine.full_load {
+            if fl.is_empty()
+                || fl.windows(2).any(|w| w[1][0] <= w[0][0])
+                || fl.iter().any(|p| p[1] < 0.0)
+            {
+                v.fail(
+                    "engine.full_load",
+                    "needs [rpm, N m] points in rising rpm order, torques ≥ 0".into(),
+                );
+            }
+        }
+        if self.belt.model == BeltModel::Slip {
+            if let Err((k, m)) = self.belt.slip.validate() {
+                v.fail(k, m);
+            }
+            if let Err((k, m)) = self.belt.tensioner.validate() {
+                v.fail(k, m);
+            }
+            if self.belt.slip.enabled && self.belt.damping_n_s_m <= 0.0 {
+                v.fail(
+                    "belt.damping_n_s_m",
+                    "must be > 0 with belt slip: the sliding belt's speed is set by the span damping".into(),
+                );
+            }
+        }
+        v.non_neg("friction.coulomb_nm", self.friction.coulomb_nm);
+        v.non_neg("friction.static_nm", self.friction.static_nm);
+        v.pos(
+            "friction.stribeck_speed_rad_s",
+            self.friction.stribeck_speed_rad_s,
+        );
+        v.range(
+            "friction.stribeck_exponent",
+            self.friction.stribeck_exponent,
+            0.5,
+            2.0,
+        );
+        v.pos(
+            "inverter.torque_time_constant_s",
+            self.inverter.torque_time_constant_s,
+        );
+        v.pos("inverter.max_torque_nm", self.inverter.max_torque_nm);
+        v.pos("inverter.max_power_w", self.inverter.max_power_w);
+        v.pos(
+            "inverter.speed_resolution_rpm",
+            self.inverter.speed_resolution_rpm,
+        );
+        v.pos(
+            "inverter.speed_report_period_s",
+            self.inverter.speed_report_period_s,
+        );
+        let e = &self.engine;
+        v.pos("engine.inertia_kg_m2", e.inertia_kg_m2);
+        v.pos("engine.pulley_radius_m", e.pulley_radius_m);
+        v.pos("engine.bore_m", e.bore_m);
+        v.pos("engine.stroke_m", e.stroke_m);
+        v.min("engine.conrod_m", e.conrod_m, e.stroke_m * 0.5 * 1.5);
+        v.min("engine.compression_ratio", e.compression_ratio, 1.5);
+        v.range(
+            "engine.polytropic_exponent",
+            e.polytropic_exponent,
+            1.0,
+            1.67,
+        );
+        v.pos("engine.intake_pressure_pa", e.intake_pressure_pa);
+        v.pos("engine.ambient_pressure_pa", e.ambient_pressure_pa);
+        v.non_neg("engine.friction_nm", e.friction_nm);
+        v.non_neg(
+            "engine.viscous_friction_nm_s_rad",
+            e.viscous_friction_nm_s_rad,
+        );
+        v.pos(
+            "engine.friction_regularisation_rad_s",
+            e.friction_regularisation_rad_s,
+        );
+        v.finite("engine.initial_crank_angle_deg", e.initial_crank_angle_deg);
+        v.pos("engine.fire_speed_rpm", e.fire_speed_rpm);
+        v.pos("engine.stall_speed_rpm", e.stall_speed_rpm);
+        v.pos("engine.idle_speed_rpm", e.idle_speed_rpm);
+        v.non_neg("engine.governor.kp_nm_s_rad", e.governor.kp_nm_s_rad);
+        v.pos("engine.governor.ti_s", e.governor.ti_s);
+        v.finite("engine.governor.feedforward_nm", e.governor.feedforward_nm);
+        v.pos("engine.governor.torque_lag_s", e.governor.torque_lag_s);
+        v.pos("engine.governor.max_torque_nm", e.governor.max_torque_nm);
+        let c = &self.ecu;
+        v.pos("ecu.cycle_s", c.cycle_s);
+        v.non_neg("ecu.loop_delay_s", c.loop_delay_s);
+        v.range("ecu.d2", c.d2, 0.05, 2.0);
+        v.range("ecu.d3", c.d3, 0.05, 2.0);
+        if let Some(t) = c.t_sigma_override_s {
+            v.pos("ecu.t_sigma_override_s", t);
+        }
+        v.range("ecu.setpoint_weight", c.setpoint_weight, 0.0, 1.0);
+        v.non_neg("ecu.start.begin_s", c.start.begin_s);
+        v.pos("ecu.start.crank_speed_rpm", c.start.crank_speed_rpm);
+        v.non_neg(
+            "ecu.start.reference_ramp_rpm_s",
+            c.start.reference_ramp_rpm_s,
+        );
+        v.non_neg("ecu.start.release_s", c.start.release_s);
+        v.pos("ecu.start.timeout_s", c.start.timeout_s);
+        v.pos("bus.plant_cycle_s", self.bus.plant_cycle_s);
+        v.non_neg("bus.latency_s", self.bus.latency_s);
+        v.range(
+            "bus.ecu_phase_s",
+            self.bus.ecu_phase_s,
+            0.0,
+            self.bus.plant_cycle_s * 0.99,
+        );
+        if let Some(p) = self.rt.fifo_priority {
+            v.range("rt.fifo_priority", p as f64, 1.0, 99.0);
+        }
+        v.range(
+            "bus.monitor.early_fraction",
+            self.bus.monitor.early_fraction,
+            0.0,
+            1.0,
+        );
+        v.min(
+            "bus.monitor.sync_frames",
+            self.bus.monitor.sync_frames as f64,
+            1.0,
+        );
+        v.range(
+            "bus.monitor.max_delta_counter",
+            self.bus.monitor.max_delta_counter as f64,
+            1.0,
+            14.0,
+        );
+        v.result()?;
+        // Relations between keys.
+        let substep_s = 1.0 / self.sim.substep_hz;
+        if c.cycle_s < substep_s * 0.999 {
+            return Err((
+                "ecu.cycle_s",
+                format!(
+                    "{} s is shorter than the plant substep {substep_s} s",
+                    c.cycle_s
+                ),
+            ));
+        }
+        if self.engine.stall_speed_rpm >= self.engine.fire_speed_rpm {
+            return Err((
+                "engine.stall_speed_rpm",
+                "must be below engine.fire_speed_rpm".into(),
+            ));
+        }
+        if self.friction.static_nm < self.friction.coulomb_nm {
+            return Err((
+                "friction.static_nm",
+                "breakaway torque below the Coulomb torque".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Default)]
+struct Validator {
+    first: Option<(&'static str, String)>,
+}
+
+impl Validator {
+    fn fail(&mut self, key: &'static str, msg: String) {
+        if self.first.is_none() {
+            self.first = Some((key, msg));
+        }
+    }
+    fn finite(&mut self, key: &'static str, x: f64) -> bool {
+        if !x.is_finite() {
+            self.fail(key, format!("{x} is not a finite number"));
+            return false;
+        }
+        true
+    }
+    fn pos(&mut self, key: &'static str, x: f64) {
+        if self.finite(key, x) && x <= 0.0 {
+            self.fail(key, format!("must be > 0, got {x}"));
+        }
+    }
+    fn non_neg(&mut self, key: &'static str, x: f64) {
+        if self.finite(key, x) && x < 0.0 {
+            self.fail(key, format!("must be >= 0, got {x}"));
+        }
+    }
+    fn min(&mut self, key: &'static str, x: f64, lo: f64) {
+        if self.finite(key, x) && x < lo {
+            self.fail(key, format!("must be >= {lo}, got {x}"));
+        }
+    }
+    fn range(&mut self, key: &'static str, x: f64, lo: f64, hi: f64) {
+        if self.finite(key, x) && !(lo..=hi).contains(&x) {
+            self.fail(key, format!("must be in [{lo}, {hi}], got {x}"));
+        }
+    }
+    fn result(self) -> Result<(), (&'static str, String)> {
+        match self.first {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+}

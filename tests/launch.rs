@@ -1,0 +1,104 @@
+//! The car and the drive logic against independent expectations: a coast-down against the
+//! closed-form solution of `m v̇ = −(m g c_rr + ½ ρ C_d A v²)`; the launch's boost gain and the
+//! ordering against the paper (Fig. 17); the start/stop cycle's stops, BSG restarts and
+//! recuperation.
+
+use bsg_hil::config::{Scenario, TuningKind};
+use bsg_hil::plant::{Plant, PlantInputs};
+use bsg_hil::sim::{self, SimRun};
+
+fn load(path: &str, ov: &[&str]) -> Scenario {
+    let ov: Vec<String> = ov.iter().map(|s| s.to_string()).collect();
+    Scenario::load(std::path::Path::new(path), &ov).expect("config loads")
+}
+
+fn run(path: &str) -> SimRun {
+    sim::run(&load(path, &[]), TuningKind::ActiveDamping).expect("runs")
+}
+
+/// Engine off, clutch open, from 80 km/h: the car coasts on rolling resistance and drag alone.
+/// `v(t) = √(a/b) tan(atan(v0 √(b/a)) − √(ab) t / m_eff)` with `a = m g c_rr`, `b = ½ ρ C_d A`.
+#[test]
+fn coast_down_follows_the_closed_form() {
+    let s = load("config/launch.toml", &["vehicle.driver.target=[[0, 80]]"]);
+    let c = s.vehicle.clone().unwrap();
+    let mut p = Plant::new(&s);
+    let v0 = 80.0 / 3.6;
+    p.vehicle_mut().unwrap().v_m_s = v0;
+    let off = PlantInputs::default();
+    let dt = 1e-3;
+    let t_end = 20.0;
+    for _ in 0..(t_end / dt) as usize {
+        p.step(&off, dt);
+    }
+    let r = c.wheel_radius_m;
+    let m_eff = c.mass_kg + c.wheel_inertia_kg_m2 / (r * r);
+    let a = c.mass_kg * 9.81 * c.rolling_resistance;
+    let b = 0.5 * 1.2 * c.drag_area_m2;
+    let expect =
+        (a / b).sqrt() * ((v0 * (b / a).sqrt()).atan() - (a * b).sqrt() * t_end / m_eff).tan();
+    let got = p.outputs().vehicle.unwrap().speed_kmh / 3.6;
+    assert!(
+        expect > 0.5 * v0 && expect < 0.9 * v0,
+        "a real coast-down: {expect}"
+    );
+    // Explicit Euler at 50 µs against the exact solution: far below 0.1 %.
+    assert!((got / expect - 1.0).abs() < 1e-3, "{got} vs {expect}");
+}
+
+/// Paper: boost at 2500 rpm shifts gives about 30 % more acceleration than the engine alone;
+/// the engine alone shifting at its 4425 rpm peak is quicker still.
+#[test]
+fn boost_gains_20_to_40_percent_and_the_ordering_matches_the_paper() {
+    let boost = run("config/launch.toml");
+    let plain = run("config/launch-no-boost.toml");
+    let high = run("config/launch-no-boost-4425.toml");
+    let a = |r: &SimRun| r.summary.mean_accel_10_80_m_s2.expect("reaches 80 km/h");
+    let gain = a(&boost) / a(&plain) - 1.0;
+    assert!((0.2..=0.4).contains(&gain), "boost gain {gain}");
+    assert!(a(&high) > a(&boost), "4425 rpm without boost is quicker");
+    let t = |r: &SimRun| r.summary.time_10_80_kmh_s.unwrap();
+    assert!(
+        (t(&boost) * a(&boost) - 70.0 / 3.6).abs() < 1e-9,
+        "consistent keys"
+    );
+    // The boost really came from the BSG, within the battery's window.
+    let v = boost.summary.vehicle.clone().unwrap();
+    assert!(v.boost_s > 5.0 && v.soc_end_pct < v.soc_start_pct);
+    assert_eq!(plain.summary.vehicle.clone().unwrap().boost_s, 0.0);
+    for r in [&boost, &plain, &high] {
+        assert_eq!(r.summary.bus.as_ref().unwrap().ecu.safe_entries, 0);
+    }
+}
+
+/// The urban cycle: two stops with the engine switched off and restarted by the BSG, the car
+/// reaching the second cruise speed after the restart, recuperation on the way down.
+#[test]
+fn start_stop_cycle_stops_restarts_and_recuperates() {
+    let r = run("config/start-stop-cycle.toml");
+    let v = r.summary.vehicle.clone().unwrap();
+    assert_eq!(v.engine_stops, 2, "{v:?}");
+    assert!(v.engine_off_s > 5.0 && v.recuperation_s > 2.0, "{v:?}");
+    let after_restart = r
+        .trace
+        .iter()
+        .filter(|x| x.t_s > 19.0 && x.t_s < 28.0)
+        .map(|x| x.vehicle_speed_kmh)
+        .fold(0.0, f64::max);
+    assert!(
+        after_restart > 38.0,
+        "second pull-away reached {after_restart} km/h"
+    );
+    // While recuperating the battery charges.
+    let regen: Vec<_> = r
+        .trace
+        .windows(2)
+        .filter(|w| w[0].ecu_state == 8 && w[1].ecu_state == 8)
+        .collect();
+    let charged = regen
+        .iter()
+        .filter(|w| w[1].soc_pct >= w[0].soc_pct)
+        .count();
+    assert!(charged as f64 > 0.95 * regen.len() as f64);
+    assert_eq!(r.summary.bus.as_ref().unwrap().ecu.safe_entries, 0);
+}
