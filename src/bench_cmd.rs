@@ -48,8 +48,9 @@ pub struct BenchArgs {
     /// SIGKILL the ECU process this long after the start.
     #[arg(long, value_name = "S")]
     pub kill_ecu_at: Option<f64>,
-    /// Start a new ECU process this long after the start (after --kill-ecu-at), on the running
-    /// bus and on the same cycle grid; it runs to the scenario's end.
+    /// Spawn a new ECU process this long after the start (later than --kill-ecu-at); it starts
+    /// cycling --start-delay-s later (its load time), on the running bus and the same cycle
+    /// grid, and runs to the scenario's end.
     #[arg(long, value_name = "S", requires = "kill_ecu_at")]
     pub restart_ecu_at: Option<f64>,
     /// SIGKILL the plant process this long after the start.
@@ -254,6 +255,13 @@ pub fn bench(a: BenchArgs) -> anyhow::Result<()> {
             "{}: bus.link must be \"dbc\" for the bench (it runs over CAN)",
             a.scenario.display()
         )));
+    }
+    if let (Some(k), Some(r)) = (a.kill_ecu_at, a.restart_ecu_at) {
+        if r <= k {
+            bail!(crate::dbc_cmd::UsageError(format!(
+                "--restart-ecu-at ({r} s) must be after --kill-ecu-at ({k} s): two ECUs would send at once"
+            )));
+        }
     }
     crate::hil_cmd::check_iface(&a.iface)?;
     if let Some(p) = &a.plant_iface {

@@ -102,3 +102,24 @@ fn start_stop_cycle_stops_restarts_and_recuperates() {
     assert!(charged as f64 > 0.95 * regen.len() as f64);
     assert_eq!(r.summary.bus.as_ref().unwrap().ecu.safe_entries, 0);
 }
+
+#[test]
+fn drive_keys_are_validated() {
+    let bad = |k: &str| {
+        let ov = [k.to_string()];
+        Scenario::load(std::path::Path::new("config/launch.toml"), &ov)
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(bad("ecu.hybrid.torque_rate_nm_s=-1.0").contains("ecu.hybrid.torque_rate_nm_s"));
+    assert!(bad("ecu.hybrid.recuperation_nm=-30.0").contains("ecu.hybrid.recuperation_nm"));
+    assert!(bad("vehicle.battery.max_discharge_a=-5.0").contains("max_discharge_a"));
+    assert!(bad("vehicle.downshift_rpm=2000.0").contains("vehicle.downshift_rpm"));
+    // Slip belt with too little span damping for the substep: RK4 would diverge.
+    let ov = [
+        "belt.model=\"slip\"".to_string(),
+        "belt.damping_n_s_m=0.5".to_string(),
+    ];
+    let e = Scenario::load(std::path::Path::new("config/launch.toml"), &ov).unwrap_err();
+    assert!(e.to_string().contains("belt.damping_n_s_m"), "{e}");
+}

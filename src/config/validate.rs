@@ -13,6 +13,11 @@ impl Scenario {
         v.pos("bsg.pulley_radius_m", self.bsg.pulley_radius_m);
         v.pos("belt.stiffness_n_m", self.belt.stiffness_n_m);
         v.non_neg("belt.damping_n_s_m", self.belt.damping_n_s_m);
+        if let Some(h) = &self.ecu.hybrid {
+            if let Err((k, m)) = h.validate() {
+                v.fail(k, m);
+            }
+        }
         if let Some(veh) = &self.vehicle {
             if let Err((k, m)) = veh.validate() {
                 v.fail(k, m);
@@ -41,6 +46,17 @@ impl Scenario {
             }
             if let Err((k, m)) = self.belt.tensioner.validate() {
                 v.fail(k, m);
+            }
+            // A sliding contact leaves the span stretch a first-order system with rate
+            // k_L / d_L; RK4 needs h k_L / d_L well inside its stability region (2.78).
+            let rate = self.belt.stiffness_n_m / self.belt.damping_n_s_m.max(1e-12);
+            if self.belt.slip.enabled && rate / self.sim.substep_hz > 2.0 {
+                v.fail(
+                    "belt.damping_n_s_m",
+                    format!(
+                        "too small for sim.substep_hz with belt slip: needs k_L / d_L ≤ 2 × substep_hz, got {rate:.0} 1/s"
+                    ),
+                );
             }
             if self.belt.slip.enabled && self.belt.damping_n_s_m <= 0.0 {
                 v.fail(

@@ -92,6 +92,12 @@ impl Command {
     }
 }
 
+/// Below this crank speed an engine reported not running has stalled (400 rpm).
+const STALLED_RAD_S: f64 = 400.0 * std::f64::consts::PI / 30.0;
+
+/// Start/stop arms once the car has gone faster than this since the engine's last start.
+const MOVED_KMH: f64 = 5.0;
+
 /// Cycles of the re-enable sequence sent while re-arming (the inverter needs
 /// `safety.reset_frames`, default 3; two more for margin).
 pub const REARM_CYCLES: u32 = 5;
@@ -204,6 +210,8 @@ pub struct Ecu {
     full_load: Vec<[f64; 2]>,
     standing_since_s: Option<f64>,
     drive_torque_nm: f64,
+    drive_engine_nm: f64,
+    moved_since_start: bool,
 }
 
 impl Ecu {
@@ -243,6 +251,8 @@ impl Ecu {
             full_load: s.engine.full_load.clone().unwrap_or_default(),
             standing_since_s: None,
             drive_torque_nm: 0.0,
+            drive_engine_nm: 0.0,
+            moved_since_start: false,
         })
     }
 
@@ -329,12 +339,19 @@ impl Ecu {
                 self.ctl.reset();
                 EcuState::Running
             }
-            // The engine died while driving (stall): the BSG restarts it.
+            // The engine died while driving (stall): the BSG restarts it. Only on a usable
+            // engine status that says so with the crank nearly stopped: a status that merely
+            // timed out must not make the ECU "crank" (brake) a running engine.
             (
                 EcuState::Running | EcuState::Boost | EcuState::Fill | EcuState::Recuperation,
                 None,
                 _,
-            ) if self.hybrid.is_some() && !inp.engine_running && inp.feedback_valid => {
+            ) if self.hybrid.is_some()
+                && inp.feedback_valid
+                && inp.drive.is_some_and(|d| d.valid)
+                && !inp.engine_running
+                && inp.crank_speed_rad_s < STALLED_RAD_S =>
+            {
                 self.begin_crank(t)
             }
             (_, None, None) if auto_stop => {
@@ -368,7 +385,14 @@ impl Ecu {
             EcuState::Running | EcuState::Boost | EcuState::Fill | EcuState::Recuperation => {
                 out.inverter_enable = true;
                 out.fuel_enable = true;
-                if let (Some(c), Some(d)) = (&self.hybrid, inp.drive.filter(|d| d.valid)) {
+                if self.hybrid.is_some() && !inp.feedback_fresh {
+                    // No new accepted inverter status this cycle: hold the last request,
+                    // compute nothing from stale data (as while cranking).
+                    out.torque_request_nm = self.drive_torque_nm;
+                    out.engine_torque_request_nm = self.drive_engine_nm;
+                    out.state = self.state;
+                    self.held_cycles += 1;
+                } else if let (Some(c), Some(d)) = (&self.hybrid, inp.drive.filter(|d| d.valid)) {
                     let lim = hybrid::Limits {
                         ratio: self.ratio,
                         bsg_max_nm: torque_limit_nm(
@@ -391,9 +415,11 @@ impl Ecu {
                         .clamp(self.drive_torque_nm - step, self.drive_torque_nm + step);
                     out.torque_request_nm = self.drive_torque_nm;
                     out.engine_torque_request_nm = sp.engine_nm;
+                    self.drive_engine_nm = sp.engine_nm;
                 } else {
                     // No usable drive inputs: no assistance; the engine idles.
                     self.drive_torque_nm = 0.0;
+                    self.drive_engine_nm = 0.0;
                     self.state = EcuState::Running;
                     out.state = EcuState::Running;
                 }
@@ -447,14 +473,29 @@ impl Ecu {
         let (Some(c), Some(d)) = (&self.hybrid, inp.drive) else {
             return false;
         };
-        let standing =
-            driving && c.start_stop && d.valid && d.speed_kmh < 0.5 && d.brake && d.pedal < 0.02;
+        let (enabled, delay_s) = (c.start_stop, c.stop_delay_s);
+        if d.valid && d.speed_kmh > MOVED_KMH {
+            self.moved_since_start = true;
+        }
+        // Only once the car has moved since the engine's last start (as production start/stop
+        // does: no stop before the driver has pulled away).
+        let standing = driving
+            && self.moved_since_start
+            && enabled
+            && d.valid
+            && d.speed_kmh < 0.5
+            && d.brake
+            && d.pedal < 0.02;
         if !standing {
             self.standing_since_s = None;
             return false;
         }
         let since = *self.standing_since_s.get_or_insert(t);
-        t - since >= c.stop_delay_s
+        if t - since >= delay_s {
+            self.moved_since_start = false;
+            return true;
+        }
+        false
     }
 
     fn begin_crank(&mut self, t: f64) -> EcuState {
@@ -590,5 +631,56 @@ mod tests {
         assert_eq!(e.step(&cmd, 1e-3).state, EcuState::Standby);
         let o = e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
         assert_eq!(o.state, EcuState::Cranking);
+    }
+
+    /// A running engine whose status merely timed out is not "stalled": no BSG restart (which
+    /// would brake it towards the crank speed); a usable status saying stopped is.
+    #[test]
+    fn stall_restart_only_on_a_usable_engine_status() {
+        let s = Scenario::load(Path::new("config/launch.toml"), &[]).unwrap();
+        let mut e = Ecu::new(&s, TuningKind::ActiveDamping).unwrap();
+        let drive = |valid| hybrid::DriveInputs {
+            pedal: 0.5,
+            speed_kmh: 40.0,
+            clutch: 2,
+            soc: 0.6,
+            engine_torque_nm: 80.0,
+            valid,
+            brake: false,
+        };
+        let w = |rpm: f64| rpm * std::f64::consts::PI / 30.0;
+        let running = |valid| EcuInputs {
+            drive: Some(drive(valid)),
+            ..EcuInputs::fresh(w(2000.0) * 2.38, w(2000.0), true)
+        };
+        for _ in 0..600 {
+            e.step(&running(true), 1e-3);
+        }
+        assert!(matches!(
+            e.state(),
+            EcuState::Running | EcuState::Fill | EcuState::Boost
+        ));
+        // Engine status timed out (not running as far as the ECU knows), crank still fast.
+        let stale = EcuInputs {
+            engine_running: false,
+            ..running(false)
+        };
+        for _ in 0..100 {
+            let o = e.step(&stale, 1e-3);
+            assert_ne!(o.state, EcuState::Cranking);
+            assert_eq!(
+                o.torque_request_nm, 0.0,
+                "no assistance without usable drive inputs"
+            );
+        }
+        // A usable status: stopped, crank at rest: restart.
+        let stalled = EcuInputs {
+            engine_running: false,
+            ..EcuInputs {
+                drive: Some(drive(true)),
+                ..EcuInputs::fresh(0.0, 0.0, false)
+            }
+        };
+        assert_eq!(e.step(&stalled, 1e-3).state, EcuState::Cranking);
     }
 }

@@ -134,6 +134,8 @@ pub struct Plant {
     crank_ext_nm: f64,
     /// Inertia the locked clutch adds to the crank.
     crank_extra_j: f64,
+    /// Clutch slip speed at the start of the substep.
+    clutch_dw0: f64,
 }
 
 impl Plant {
@@ -175,6 +177,7 @@ impl Plant {
             vehicle: s.vehicle.as_ref().map(Vehicle::new),
             crank_ext_nm: 0.0,
             crank_extra_j: 0.0,
+            clutch_dw0: 0.0,
         }
     }
 
@@ -315,6 +318,7 @@ impl Plant {
         if let Clutch::Slipping { .. } = v.clutch {
             let dw = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);
             self.crank_ext_nm = cap * dw.signum();
+            self.clutch_dw0 = dw;
         }
     }
 
@@ -348,7 +352,9 @@ impl Plant {
         } else {
             0.0
         };
-        let before = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);
+        // The slip speed at the substep's start (before the crank moved): the speeds met if
+        // its sign changed over the step, whichever side moved more.
+        let before = self.clutch_dw0;
         v.v_m_s = (v.v_m_s + h * (drive_n - v.road_load_n(v.v_m_s)) / m_eff).max(0.0);
         if let Clutch::Slipping { .. } = v.clutch {
             let after = self.x.omega_ice_rad_s - v.input_speed_rad_s(v.v_m_s);

@@ -154,6 +154,23 @@ impl VehicleConfig {
             ));
         }
         let b = &self.battery;
+        for (k, v) in [
+            ("vehicle.battery.max_discharge_a", b.max_discharge_a),
+            ("vehicle.battery.max_charge_a", b.max_charge_a),
+            ("vehicle.battery.resistance_ohm", b.resistance_ohm),
+            ("vehicle.rolling_resistance", self.rolling_resistance),
+            ("vehicle.wheel_inertia_kg_m2", self.wheel_inertia_kg_m2),
+            ("vehicle.brake_decel_m_s2", self.brake_decel_m_s2),
+            ("vehicle.creep_kmh", self.creep_kmh),
+            ("vehicle.driver.kp_per_kmh", self.driver.kp_per_kmh),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err((k, format!("must be ≥ 0, got {v}")));
+            }
+        }
+        if !(b.ocv_v[0] > 0.0 && b.ocv_v[1] >= b.ocv_v[0]) {
+            return Err(("vehicle.battery.ocv_v", "needs 0 < OCV(0) ≤ OCV(1)".into()));
+        }
         if !(0.0..=1.0).contains(&b.soc0) || b.soc_window[0] >= b.soc_window[1] {
             return Err((
                 "vehicle.battery.soc0",
@@ -395,7 +412,12 @@ impl Vehicle {
             return;
         }
         if self.gear == 0 && target > 0.0 {
-            self.gear = 1;
+            // Engage the gear that suits the car's speed (first from rest; after a restart
+            // while rolling, the lowest gear that keeps the engine below the shift speed).
+            let wheel_rpm = crate::rad_s_to_rpm(self.v_m_s / c.wheel_radius_m);
+            self.gear = (1..=c.gears.len())
+                .find(|&g| wheel_rpm * c.gears[g - 1] * c.final_drive < 0.9 * c.shift_rpm)
+                .unwrap_or(c.gears.len());
             self.clutch = Clutch::Slipping {
                 since_s: t_s,
                 ramp_s: c.clutch_engage_s,

@@ -264,8 +264,8 @@ class Gateway:
                 if c is not None:
                     self.counters[(direction, m.name)] = c
             if not self.blackout and (m is None or m.name not in self.targeted):
-                self.emit(dst, frame, direction)  # the hot path: nothing to do with this frame
-                self.forwarded[direction] += 1
+                # The hot path: nothing to do with this frame.
+                self.forwarded[direction] += int(self.emit(dst, frame, direction))
                 continue
             for delay, fr in self.transform(direction, frame):
                 if delay <= 0:
@@ -278,16 +278,17 @@ class Gateway:
 
     def emit(self, side, frame, node):
         """Sends ``frame`` to ``side`` now, or, with the bus emulated, queues it at ``node`` for
-        the wire."""
+        the wire. False: the node's queue refused it (logged)."""
         if self.wire is None:
             self.send(side, frame)
-            return
+            return True
         with self.lock:
             ok = self.wire.offer(time.monotonic(), node, frame.arbitration_id, len(frame.data),
                                  frame.is_extended_id, (side, frame))
         if not ok:
             m = self.by_id.get(frame.arbitration_id)
             self.record(None, "queue_full", m.name if m else None, frame.arbitration_id, node=node)
+        return ok
 
     def send(self, side, frame):
         try:
