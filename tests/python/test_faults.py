@@ -251,8 +251,11 @@ def test_spoofed_torque_request_with_wrong_counter_never_applied(runs):
     r = runs("spoof-wrong-counter")
     c = rx(r["plant"], "ECU_TorqueReq")
     # The spoof is rejected; the monitor resyncs to its counter, so the next genuine frame is
-    # rejected as well; then the genuine sequence is accepted again.
-    assert len(r["faults"]) == 1 and c["counter_jump"] == 2 and rejected(r["plant"]) == 2
+    # rejected as well; then the genuine sequence is accepted again. If the VM stalled the
+    # requests past their timeout right there, the first frame after the timeout only resyncs
+    # (documented in dbc/monitor.rs), so the second rejection becomes that timeout.
+    assert len(r["faults"]) == 1 and c["counter_jump"] + c["timeouts"] == 2
+    assert c["counter_jump"] >= 1 and rejected(r["plant"]) == c["counter_jump"]
     assert_spoof_not_applied(r)
     note("spoof ECU_TorqueReq, wrong counter", "inject", 1, c["counter_jump"], None, True)
 
@@ -374,12 +377,24 @@ def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
     o, n = trace(orig["out"] / "ecu-trace.csv"), trace(out / "ecu-trace.csv")
     k = min(len(o), len(n))
     same_state = sum(o[i][2] == n[i][2] for i in range(k)) / k
-    same_torque = sum(abs(o[i][1] - n[i][1]) < 0.01 for i in range(k)) / k
     safe = lambda tr: next(t for t, q, s in tr if s == 4)  # noqa: E731
     assert abs(safe(o) - safe(n)) <= 2 * CYCLE_S, (safe(o), safe(n))
-    assert same_state >= 0.99 and same_torque >= 0.95, (same_state, same_torque)
-    note("replay of burst-drop log", "replay", summary["frames"], f"{100 * same_torque:.1f}% equal", None, True)
-    print(f"\nreplay: {summary}, states equal {100 * same_state:.2f} %, torque requests equal {100 * same_torque:.2f} %")
+    assert same_state >= 0.99, same_state
+    # Up to the tester's StartEngine the replayed ECU computes the same requests cycle by cycle
+    # (the run-up, the lost feedback, the safe state, the re-arm). The command itself is not on
+    # the plant's cycle grid, so in the replay it may land one ECU cycle earlier or later; the
+    # re-crank then starts a cycle apart and its I-P integral differs by that cycle: after the
+    # command the requests must agree to 10 % RMS.
+    t_cmd = [f["t"] for f in orig["faults"] if f["kind"] == "inject"][-1]
+    pre = [i for i in range(k) if o[i][0] < t_cmd]
+    same_pre = sum(abs(o[i][1] - n[i][1]) < 0.01 for i in pre) / len(pre)
+    post = [i for i in range(k) if o[i][0] >= t_cmd]
+    rms = lambda xs: (sum(x * x for x in xs) / len(xs)) ** 0.5  # noqa: E731
+    rel_post = rms([o[i][1] - n[i][1] for i in post]) / rms([o[i][1] for i in post])
+    assert same_pre >= 0.99 and rel_post <= 0.10, (same_pre, rel_post)
+    note("replay of burst-drop log", "replay", summary["frames"], f"{100 * same_pre:.1f}% equal", None, True)
+    print(f"\nreplay: {summary}, states equal {100 * same_state:.2f} %, requests equal {100 * same_pre:.2f} % "
+          f"before the StartEngine, {100 * rel_post:.1f} % RMS apart after it")
 
 
 def test_gateway_latency_and_throughput_against_a_direct_path(root):

@@ -139,6 +139,10 @@ class Gateway:
         self.floods = []  # (fault index, Flood)
         if bus_cfg is not None:
             self.wire = Wire(bus_cfg["bitrate"], bus_cfg.get("tx_queue_len", 10))
+        self.inject_base = {}
+        for i, f in enumerate(faults):
+            if f["kind"] == "inject":
+                self.inject_frame(i, f, db.get_message_by_name(f["message"]))
         unused = sorted(set(range(0x800)) - {m.frame_id for m in db.messages if not m.is_extended_frame})
         self.random_ids = {"unused": unused, "any": list(range(0x800))}
 
@@ -327,9 +331,14 @@ class Gateway:
         return can.Message(arbitration_id=ident, is_extended_id=False, data=data)
 
     def inject_frame(self, i, f, m):
-        values = {s.name: 0 for s in m.signals}
-        values.update(f.get("signals", {}))
-        data = bytearray(m.encode(values, scaling=True, strict=False))
+        # The signal values are fixed: encode them once (cantools is slow, and the GIL it holds
+        # would stall the forwarding threads); only counter and CRC are set at send time.
+        base = self.inject_base.get(i)
+        if base is None:
+            values = {s.name: 0 for s in m.signals}
+            values.update(f.get("signals", {}))
+            base = self.inject_base[i] = bytes(m.encode(values, scaling=True, strict=False))
+        data = bytearray(base)
         direction = "a_to_b" if f.get("direction", "to_b") == "to_b" else "b_to_a"
         last = self.counters.get((direction, m.name), 0)
         mode = f.get("e2e", "valid")
