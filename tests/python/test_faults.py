@@ -374,8 +374,13 @@ def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
         rows = [l.split(",") for l in p.read_text().splitlines()[1:]]
         return [(float(t), float(q), int(float(s))) for t, _, q, s, *_ in rows]
 
-    o, n = trace(orig["out"] / "ecu-trace.csv"), trace(out / "ecu-trace.csv")
-    k = min(len(o), len(n))
+    # Pair the two traces by cycle time, not by row: a cycle the emulated VM missed drops a row.
+    o_all, n_all = trace(orig["out"] / "ecu-trace.csv"), trace(out / "ecu-trace.csv")
+    by_t = {round(t / CYCLE_S, 1): (t, q, st) for t, q, st in n_all}
+    pairs = [(row, by_t[round(row[0] / CYCLE_S, 1)]) for row in o_all if round(row[0] / CYCLE_S, 1) in by_t]
+    assert len(pairs) >= 0.98 * len(o_all), (len(pairs), len(o_all))
+    o, n = [p[0] for p in pairs], [p[1] for p in pairs]
+    k = len(pairs)
     same_state = sum(o[i][2] == n[i][2] for i in range(k)) / k
     safe = lambda tr: next(t for t, q, s in tr if s == 4)  # noqa: E731
     assert abs(safe(o) - safe(n)) <= 2 * CYCLE_S, (safe(o), safe(n))
