@@ -410,13 +410,7 @@ impl Plant {
             k[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0;
         }
         let mut x = add(&x0, &k, h);
-        match mode {
-            FrictionMode::Stuck => x.omega_bsg_rad_s = 0.0,
-            // Friction cannot reverse motion: a sign change within the step is a stop.
-            FrictionMode::Slipping(dir) if x.omega_bsg_rad_s * dir < 0.0 => x.omega_bsg_rad_s = 0.0,
-            FrictionMode::Slipping(_) => {}
-        }
-        x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
+        end_of_substep(&mut x, mode);
         self.x = x;
     }
 
@@ -485,12 +479,7 @@ impl Plant {
         }
         belt.end_stops(&mut b);
         let mut x = add(&x0, &k, h);
-        match mode {
-            FrictionMode::Stuck => x.omega_bsg_rad_s = 0.0,
-            FrictionMode::Slipping(dir) if x.omega_bsg_rad_s * dir < 0.0 => x.omega_bsg_rad_s = 0.0,
-            FrictionMode::Slipping(_) => {}
-        }
-        x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
+        end_of_substep(&mut x, mode);
         // Twist of the equivalent two-mass belt, for the trace.
         x.twist_rad = (b.e_m[0] - b.e_m[1]) / (2.0 * rc);
         self.x = x;
@@ -597,6 +586,17 @@ impl Plant {
     pub fn engine(&self) -> &Engine {
         &self.engine
     }
+}
+
+/// After a substep, whichever belt: a stuck BSG stays at rest, and friction cannot reverse
+/// motion (a sign change within the step is a stop); the crank angle wraps into one cycle.
+fn end_of_substep(x: &mut MechState, mode: FrictionMode) {
+    match mode {
+        FrictionMode::Stuck => x.omega_bsg_rad_s = 0.0,
+        FrictionMode::Slipping(dir) if x.omega_bsg_rad_s * dir < 0.0 => x.omega_bsg_rad_s = 0.0,
+        FrictionMode::Slipping(_) => {}
+    }
+    x.theta_crank_rad = wrap_cycle(x.theta_crank_rad);
 }
 
 /// Wraps a crank angle into one engine cycle [0, 4π); a substep moves it by far less than a
