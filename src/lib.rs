@@ -24,6 +24,7 @@ pub mod bus;
 pub mod config;
 pub mod dbc;
 pub mod ecu;
+pub mod faults;
 pub mod node;
 pub mod plant;
 pub mod rt;

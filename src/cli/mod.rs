@@ -14,6 +14,7 @@ use bsg_hil::dbc::DbcError;
 use bsg_hil::sim;
 
 pub mod bench;
+pub mod campaign;
 pub mod config_cmd;
 pub mod dbc;
 pub mod monitor;
@@ -67,6 +68,9 @@ impl LogFormat {
 enum Cmd {
     /// Run a scenario offline, faster than real time, and write trace.csv, summary.json and plots.
     Sim(sim_cmd::SimArgs),
+    /// A random fault campaign offline: thousands of fault scenarios (kind, message, time,
+    /// duration from a seed) through the offline gateway, every rejection accounted for.
+    Campaign(campaign::CampaignArgs),
     /// The main job: run plant and ECU as real-time processes on a bus, record the bus, and write
     /// the same summary, trace and plots as `sim`, plus timing and a comparison with the offline
     /// sim.
@@ -193,6 +197,7 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
 fn run(cmd: Cmd, log: LogFormat) -> anyhow::Result<()> {
     match cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
+        Cmd::Campaign(a) => campaign::run(a),
         Cmd::Bench(a) => bench::bench(a, log),
         Cmd::Plant(a) => proc::plant(a),
         Cmd::Ecu(a) => proc::ecu(a),

@@ -45,6 +45,12 @@ pub struct SimArgs {
     /// sim.trace_period_s); without it such a run is refused before it starts.
     #[arg(long)]
     pub allow_large_output: bool,
+    /// Apply a fault scenario (the python-can gateway's format, e.g. tests/faults/bad-crc.toml)
+    /// between ECU and plant on the in-process bus, on simulated time; writes faults.jsonl and
+    /// faults-account.json (every rejection paired with the fault that explains it). Needs
+    /// bus.link = "dbc".
+    #[arg(long, value_name = "FILE")]
+    pub faults: Option<PathBuf>,
 }
 
 /// `bsg-hil sim`.
@@ -60,14 +66,32 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
     if let Some(n) = a.bench {
         return run_bench(&s, &kinds, n.max(1));
     }
-    run_sim(&s, &kinds, &a.out)
+    let faults = match &a.faults {
+        Some(f) => {
+            if s.bus.link != bsg_hil::config::LinkKind::Dbc {
+                return Err(crate::cli::UsageError(format!(
+                    "--faults acts on frames: {} needs bus.link = \"dbc\"",
+                    a.scenario.display()
+                ))
+                .into());
+            }
+            Some(crate::cli::campaign::load_faults(&s, f)?)
+        }
+        None => None,
+    };
+    run_sim(&s, &kinds, &a.out, faults.as_ref())
 }
 
-fn run_sim(s: &Scenario, kinds: &[TuningKind], out: &Path) -> anyhow::Result<()> {
+fn run_sim(
+    s: &Scenario,
+    kinds: &[TuningKind],
+    out: &Path,
+    faults: Option<&bsg_hil::faults::FaultScenario>,
+) -> anyhow::Result<()> {
     let ratio = s.ratio();
     let mut runs = Vec::new();
     for &k in kinds {
-        let r = sim::run(s, k)?;
+        let (r, fr) = sim::run_with_faults(s, k, faults)?;
         let dir = if kinds.len() > 1 {
             out.join(k.as_str())
         } else {
@@ -76,6 +100,22 @@ fn run_sim(s: &Scenario, kinds: &[TuningKind], out: &Path) -> anyhow::Result<()>
         sim::output::write_run(&dir, &r, ratio)
             .with_context(|| format!("writing results to {}", dir.display()))?;
         print_summary(&r.summary, &dir)?;
+        if let (Some(sc), Some(fr)) = (faults, &fr) {
+            let db = s.load_dbc()?;
+            let acc = bsg_hil::faults::account::account(
+                &db,
+                sc,
+                &fr.log,
+                &fr.verdicts,
+                r.summary.simulated_s,
+                s.bus.monitor.sync_frames,
+            );
+            crate::cli::campaign::write_fault_run(&dir, s, sc, &fr.log, &acc)?;
+            if let Some(f) = &fr.log.failure {
+                // As the gateway: a fault that could not happen voids the run.
+                anyhow::bail!("the fault scenario could not run as written, the run is void: {f}");
+            }
+        }
         runs.push(r);
     }
     if let [stiff, ad] = runs.as_slice() {

@@ -274,6 +274,30 @@ pub struct Monitor {
     pub intrusions: u64,
     /// The shared clock's reading at t = 0, ms (authenticated messages' freshness).
     clock_origin_ms: f64,
+    /// Every verdict and timeout in order, when asked for ([`Monitor::log_verdicts`]; offline
+    /// fault campaigns account for each rejection with it; never on in a real-time process).
+    log: Option<Vec<Logged>>,
+}
+
+/// One entry of a monitor's verdict log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Logged {
+    /// A frame received at `t_s` and its verdict.
+    Frame {
+        /// Receive time.
+        t_s: f64,
+        /// Identifier.
+        id: u32,
+        /// The verdict.
+        verdict: Verdict,
+    },
+    /// Message `mi` went stale at `t_s` (counted in `timeouts`).
+    Timeout {
+        /// When.
+        t_s: f64,
+        /// Message index.
+        mi: usize,
+    },
 }
 
 impl Monitor {
@@ -311,7 +335,18 @@ impl Monitor {
             unknown_ids: 0,
             intrusions: 0,
             clock_origin_ms: 0.0,
+            log: None,
         }
+    }
+
+    /// Starts keeping every verdict and timeout (offline: it grows without bound).
+    pub fn log_verdicts(&mut self) {
+        self.log = Some(Vec::with_capacity(1 << 14));
+    }
+
+    /// The verdicts kept since [`Monitor::log_verdicts`] (empty if not asked for).
+    pub fn take_log(&mut self) -> Vec<Logged> {
+        self.log.take().unwrap_or_default()
     }
 
     /// Sets the shared clock's reading at t = 0 (CLOCK_MONOTONIC of the common start, ms).
@@ -326,6 +361,14 @@ impl Monitor {
 
     /// Judges one received frame at time `t_s`.
     pub fn on_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
+        let verdict = self.judge_frame(t_s, id, extended, data);
+        if let Some(log) = &mut self.log {
+            log.push(Logged::Frame { t_s, id, verdict });
+        }
+        verdict
+    }
+
+    fn judge_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
         let Some((mi, m)) = self.db.by_id(id, extended) else {
             self.unknown_ids += 1;
             if self.cfg.unknown_id_is_intrusion {
@@ -411,7 +454,7 @@ impl Monitor {
 
     /// Advances time: counts timeouts and drops the counter sync of stale messages.
     pub fn poll(&mut self, t_s: f64) {
-        for (st, m) in self.states.iter_mut().zip(&self.db.messages) {
+        for (mi, (st, m)) in self.states.iter_mut().zip(&self.db.messages).enumerate() {
             let (Some(timeout), Some(good)) = (m.timeout_s, st.last_good_s) else {
                 continue;
             };
@@ -419,6 +462,9 @@ impl Monitor {
                 if !st.stale_counted {
                     st.counts.timeouts += 1;
                     st.stale_counted = true;
+                    if let Some(log) = &mut self.log {
+                        log.push(Logged::Timeout { t_s, mi });
+                    }
                 }
                 st.last_counter = None;
                 st.streak = 0;

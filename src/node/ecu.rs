@@ -438,6 +438,11 @@ impl EcuNode {
         self.stats.tx = self.out.counts;
     }
 
+    /// The node's receive monitor (offline campaigns read its verdict log).
+    pub fn monitor_mut(&mut self) -> &mut crate::dbc::monitor::Monitor {
+        &mut self.mon
+    }
+
     /// Report (allocates; off the cycle).
     pub fn report(&self) -> EcuNodeReport {
         EcuNodeReport {

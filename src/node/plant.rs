@@ -279,6 +279,11 @@ impl PlantNode {
         &self.inputs
     }
 
+    /// The node's receive monitor (offline campaigns read its verdict log).
+    pub fn monitor_mut(&mut self) -> &mut crate::dbc::monitor::Monitor {
+        &mut self.mon
+    }
+
     /// Report (allocates; off the cycle).
     pub fn report(&self) -> PlantNodeReport {
         PlantNodeReport {

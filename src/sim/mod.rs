@@ -26,6 +26,7 @@ use serde::Serialize;
 use crate::config::{LinkKind, Scenario, TuningKind};
 use crate::ecu::tuning::{Tuning, TuningError};
 use crate::ecu::{Ecu, EcuInputs, EcuState};
+use crate::faults::FaultScenario;
 use crate::node::ecu::EcuNode;
 use crate::node::plant::PlantNode;
 use crate::plant::engine::EngineState;
@@ -379,11 +380,25 @@ fn run_link(
     pnode: &mut PlantNode,
     enode: &mut EcuNode,
     rec: &mut Recorder,
-) -> Result<(Vec<TaskReport>, f64), SimError> {
+    faults: Option<(&crate::dbc::Database, &FaultScenario)>,
+) -> Result<(Vec<TaskReport>, f64, Option<crate::faults::hub::HubLog>), SimError> {
     let ns = |x: f64| (x * 1e9).round() as i64;
     let mut clock = SimClock::new(0);
-    let mut buses = crate::bus::inproc::hub(2, 1024, Some((clock.clone(), ns(s.bus.latency_s))));
-    let (pbus, ebus) = buses.split_at_mut(1);
+    // Over the fault gateway (side A the ECU, B the plant), or a plain in-process hub.
+    let mut plain;
+    let mut gw;
+    let (pbus, ebus, handle): (&mut dyn crate::bus::Bus, &mut dyn crate::bus::Bus, _) = match faults
+    {
+        Some((db, sc)) => {
+            gw = crate::faults::hub::hub(db, sc, clock.clone(), s.bus.latency_s);
+            (&mut gw.1, &mut gw.0, Some(gw.2))
+        }
+        None => {
+            plain = crate::bus::inproc::hub(2, 1024, Some((clock.clone(), ns(s.bus.latency_s))));
+            let (p, e) = plain.split_at_mut(1);
+            (&mut p[0], &mut e[0], None)
+        }
+    };
     let rows_per_s = 1.0 / s.sim.trace_period_s + 1.0 / s.ecu.cycle_s;
     let mut trace: Vec<TraceRecord> =
         Vec::with_capacity((s.scenario.duration_s * rows_per_s * 1.05) as usize + 16);
@@ -399,13 +414,13 @@ fn run_link(
         let mut tasks = [
             Task {
                 node: pnode,
-                bus: &mut pbus[0],
+                bus: pbus,
                 period_ns: ns(s.bus.plant_cycle_s),
                 phase_ns: 0,
             },
             Task {
                 node: enode,
-                bus: &mut ebus[0],
+                bus: ebus,
                 period_ns: ns(s.ecu.cycle_s),
                 phase_ns: 0,
             },
@@ -434,7 +449,7 @@ fn run_link(
     rec.diverged = reports[0].exit == runner::LoopExit::Diverged;
     rec.t_fire = pnode.plant.t_fire_s();
     crate::trace::merge_ecu(&mut rec.trace, &ecu_rows);
-    Ok((reports, wall_s))
+    Ok((reports, wall_s, handle.map(|h| h.take_log())))
 }
 
 /// Reports of the two bus nodes of a run over the DBC link.
@@ -458,6 +473,33 @@ pub struct BusReport {
 
 /// Runs a scenario with a tuning.
 pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
+    run_with_faults(s, kind, None).map(|r| r.0)
+}
+
+/// What a run through the offline fault gateway did: its log, and each node's monitor verdicts
+/// (index 0 the ECU's, side A; 1 the plant's, side B).
+#[derive(Debug, Clone)]
+pub struct FaultRun {
+    /// The gateway's log.
+    pub log: crate::faults::hub::HubLog,
+    /// Every verdict and timeout of the ECU's and the plant's monitors.
+    pub verdicts: [Vec<crate::dbc::monitor::Logged>; 2],
+}
+
+/// Runs a scenario with a tuning, with a fault scenario applied between the nodes (the DBC link
+/// only: faults act on frames).
+pub fn run_with_faults(
+    s: &Scenario,
+    kind: TuningKind,
+    faults: Option<&FaultScenario>,
+) -> Result<(SimRun, Option<FaultRun>), SimError> {
+    if faults.is_some() && s.bus.link != LinkKind::Dbc {
+        return Err(SimError::Timing {
+            key: "bus.link",
+            message: "a fault scenario acts on frames: it needs bus.link = \"dbc\"".into(),
+        });
+    }
+    let mut fault_run = None;
     let h = 1.0 / s.sim.substep_hz;
     let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
     let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
@@ -541,7 +583,26 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
                 PlantNode::new(&s.plant_node_params(), &db, roles, 0.0).map_err(SimError::Node)?;
             let mut enode = EcuNode::new(&s.ecu_node_params(), &db, roles, kind, 0.0)
                 .map_err(SimError::Node)?;
-            let (link, wall_s) = run_link(s, &mut pnode, &mut enode, &mut rec)?;
+            if faults.is_some() {
+                pnode.monitor_mut().log_verdicts();
+                enode.monitor_mut().log_verdicts();
+            }
+            let (link, wall_s, log) = run_link(
+                s,
+                &mut pnode,
+                &mut enode,
+                &mut rec,
+                faults.map(|f| (&db, f)),
+            )?;
+            if let Some(log) = log {
+                fault_run = Some(FaultRun {
+                    log,
+                    verdicts: [
+                        enode.monitor_mut().take_log(),
+                        pnode.monitor_mut().take_log(),
+                    ],
+                });
+            }
             let (pr, er) = (pnode.report(), enode.report());
             let rejected = pr.rx.iter().chain(&er.rx).map(|m| m.rejected).sum();
             let not_sent = pr.stats.tx.send_queue_full
@@ -592,10 +653,13 @@ pub fn run(s: &Scenario, kind: TuningKind) -> Result<SimRun, SimError> {
         ));
     }
     summary.bus = bus;
-    Ok(SimRun {
-        trace: rec.trace,
-        summary,
-    })
+    Ok((
+        SimRun {
+            trace: rec.trace,
+            summary,
+        },
+        fault_run,
+    ))
 }
 
 /// What a run knows besides its trace, for [`summarize`].

@@ -514,6 +514,80 @@ def test_gateway_latency_and_throughput_against_a_direct_path(root):
     assert res["throughput"][0]["gateway_lost"] == 0
 
 
+# The shared scenarios, with the bench arguments the VM tests above run them with. ecu-restart
+# is the VM's alone: it kills and restarts the ECU process, which an offline run cannot.
+SHARED = [
+    ("single-drop-speed", (), False, True), ("burst-drop-speed", (), False, True),
+    ("delay-speed", (), False, False), ("repeated-counter", (), False, False),
+    ("counter-jump", (), False, True), ("bad-crc", (), False, True), ("wrong-dlc", (), False, True),
+    ("out-of-range-speed", (), False, True), ("stuck-speed", (), False, True),
+    ("spoof-bad-e2e", (), False, True), ("spoof-wrong-counter", (), False, True),
+    ("spoof-valid-e2e", ("--set", "bus.monitor.second_sender=fault"), False, False),
+    ("spoof-valid-e2e", (), True, True), ("replay-torque", (), True, True),
+    ("flood-95", (), False, False), ("random-frames", (), False, True),
+]
+# Rejections judged on a frame's content: the same whenever it arrives.
+CONTENT = ("wrong_dlc", "crc_error", "out_of_range", "auth")
+# Rejections of the frame sequence: where a frame falls between cycles can change their number
+# when a fault acts on timing (a delay, a flood, a race with the genuine sender).
+SEQUENCE = ("counter_repeat", "counter_jump", "timeouts", "intrusion_second_sender", "quarantined")
+
+
+def reason_counts(rx):
+    out = {}
+    for m in rx:
+        c = m["counts"]
+        d = {k: c.get(k, 0) for k in CONTENT + SEQUENCE if k != "auth"}
+        d["auth"] = c.get("auth_bad_mac", 0) + c.get("auth_stale", 0)
+        out[m["message"]] = d
+    return out
+
+
+def test_offline_and_vm_agree_on_every_shared_scenario(runs, bsg_hil, root):
+    """Each shared scenario file run offline (`bsg-hil sim --faults`, simulated time) and in the
+    VM through the python-can gateway: per node and message, the same content rejections (DLC,
+    CRC, range, authentication) and unknown IDs, exactly; the same sequence rejections
+    (counter, timeout, intrusion) exactly where no fault acts on timing, else on the same
+    messages; the same safe state and reason; and offline, every rejection accounted for. A
+    stalled VM may add timeouts and the counter jumps after them: then sequence counts are only
+    required offline."""
+    rows = []
+    for name, args, secoc, timing_free in SHARED:
+        r = runs(name, *args, secoc=secoc)
+        config = "config/engine-start-secoc.toml" if secoc else "config/engine-start.toml"
+        out = root / "target" / "can-tests" / "offline" / (name + ("-secoc" if secoc else ""))
+        p = subprocess.run([str(bsg_hil), "sim", config, "--faults", f"tests/faults/{name}.toml",
+                            "--out", str(out), *args], cwd=root, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stdout + p.stderr
+        off = json.loads((out / "summary.json").read_text())["bus"]
+        acc = json.loads((out / "faults-account.json").read_text())
+        assert not acc["unexplained"] and not acc["missed"] and not acc["undetected"], (name, acc)
+        stalled = r["ecu"]["timing"]["missed_deadlines"] + r["plant"]["timing"]["missed_deadlines"] > 0 \
+            or stall_gap_s(r) > TIMEOUT_S
+        for node, vm_rep in (("plant", r["plant"]), ("ecu", r["ecu"])):
+            vm, of = reason_counts(vm_rep["node"]["rx"]), reason_counts(off[node]["rx"])
+            assert vm_rep["node"]["unknown_ids"] == off[node]["unknown_ids"], (name, node)
+            for msg in sorted(set(vm) | set(of)):
+                v, o = vm.get(msg, {}), of.get(msg, {})
+                for k in CONTENT:
+                    assert v.get(k, 0) == o.get(k, 0), (name, node, msg, k, v, o)
+                vs, os_ = sum(v.get(k, 0) for k in SEQUENCE), sum(o.get(k, 0) for k in SEQUENCE)
+                if timing_free and not stalled:
+                    for k in SEQUENCE:
+                        assert v.get(k, 0) == o.get(k, 0), (name, node, msg, k, v, o)
+                elif not stalled:
+                    assert (vs > 0) == (os_ > 0), (name, node, msg, v, o)
+        ve, oe = r["ecu"]["node"], off["ecu"]
+        if not (stalled and ve["safe_reason"] == "feedback-lost" and oe["safe_entries"] == 0):
+            assert (ve["safe_entries"] > 0) == (oe["safe_entries"] > 0), (name, ve, oe)
+            assert ve["safe_reason"] == oe["safe_reason"], (name, ve, oe)
+        rows.append((name + (" (secoc)" if secoc else ""), sum(m["rejected"] for m in off["plant"]["rx"] + off["ecu"]["rx"]),
+                     rejected(r["plant"]) + rejected(r["ecu"]), oe["safe_reason"], "stalled" if stalled else ""))
+    print("\n{:<28} {:>9} {:>9} {:>16} {}".format("scenario", "offline", "vm", "safe reason", ""))
+    for row in rows:
+        print("{:<28} {:>9} {:>9} {:>16} {}".format(*(str(x) for x in row)))
+
+
 def test_zz_print_the_campaign_table(capsys):
     with capsys.disabled():
         print("\n{:<36} {:<15} {:>8} {:>13} {:>14} {:>5}".format("scenario", "fault", "injected", "detected", "reaction ms", "pass"))

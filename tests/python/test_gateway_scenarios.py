@@ -9,6 +9,7 @@
 """
 
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -76,6 +77,28 @@ def test_malformed_scenarios_exit_2_naming_the_key(root, tmp_path, text, needle)
     assert p.returncode == 2, p.stderr
     assert str(f) in p.stderr and needle in p.stderr, p.stderr
     assert "Traceback" not in p.stderr
+
+
+def rust_needle(needle):
+    """What bsg-hil must name for a case: the key the gateway names (its wording of the rest
+    differs), or the structural error."""
+    m = re.search(r"key '([^']+)'", needle)
+    if m:
+        return f"key '{m.group(1)}'"
+    return {"has no E2E counter and checksum": "key 'kind'"}.get(needle, needle)
+
+
+@pytest.mark.parametrize("text,needle", MALFORMED, ids=[m[1] for m in MALFORMED])
+def test_the_offline_gateway_refuses_the_same_scenarios(bsg_hil, root, tmp_path, text, needle):
+    """`bsg-hil sim --faults` reads the same files by the same rules: each malformed scenario
+    refused with exit 2, the file and the key named, before anything runs."""
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    p = subprocess.run([str(bsg_hil), "sim", "config/engine-start.toml", "--faults", str(f), "--out", str(tmp_path / "o")],
+                       cwd=root, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert str(f) in p.stderr and rust_needle(needle) in p.stderr, p.stderr
+    assert "panicked" not in p.stderr and not (tmp_path / "o").exists()
 
 
 def test_the_shipped_fault_scenarios_load(root):

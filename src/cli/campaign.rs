@@ -1,0 +1,203 @@
+//! `bsg-hil campaign`: random fault scenarios offline, each accounted for; and `sim --faults`'s
+//! output of one scenario.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use bsg_hil::config::Scenario;
+use bsg_hil::faults::account::Account;
+use bsg_hil::faults::campaign::{self, Outcome};
+use bsg_hil::faults::hub::{Entry, HubLog};
+use bsg_hil::faults::FaultScenario;
+
+use crate::cli::UsageError;
+use crate::out;
+
+/// `bsg-hil campaign` arguments.
+#[derive(Debug, clap::Args)]
+pub struct CampaignArgs {
+    /// Scenario file (TOML) with `bus.link = "dbc"`, e.g. config/engine-start.toml.
+    pub scenario: PathBuf,
+    /// Random fault scenarios to run.
+    #[arg(long, default_value_t = 2000)]
+    pub count: u64,
+    /// The campaign's seed: scenario k's seed is derived from it and k.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Run only the scenario of this seed (as printed for a disagreement), with its account.
+    #[arg(long, value_name = "SEED")]
+    pub scenario_seed: Option<u64>,
+    /// Faults per scenario: 1 to this many.
+    #[arg(long, default_value_t = 2)]
+    pub max_faults: usize,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Override a config key by its dotted name (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Where disagreeing scenarios and campaign.json are written.
+    #[arg(long, default_value = "target/campaign")]
+    pub out: PathBuf,
+}
+
+/// `bsg-hil campaign`.
+pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
+    let s = Scenario::load(&a.scenario, &a.set)?;
+    if s.bus.link != bsg_hil::config::LinkKind::Dbc {
+        return Err(UsageError(format!(
+            "{}: key bus.link: a fault campaign acts on frames: it needs bus.link = \"dbc\"",
+            a.scenario.display()
+        ))
+        .into());
+    }
+    let db = s.load_dbc()?;
+    let kind = s.ecu.tuning;
+    let targets = campaign::targets(&s, kind, &db).map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let dir = a.out.clone();
+    let save = |o: &Outcome| {
+        let f = dir.join(format!("seed-{}.toml", o.seed));
+        let _ = std::fs::write(&f, &o.toml);
+    };
+    if let Some(sd) = a.scenario_seed {
+        let text = campaign::random_scenario(sd, &db, &targets, a.max_faults);
+        let o = campaign::run_one(&s, kind, &db, sd, &text);
+        save(&o);
+        out!("{}", o.toml.trim_end())?;
+        if let Some(acc) = &o.account {
+            out!("{}", serde_json::to_string_pretty(acc)?)?;
+        }
+        for p in &o.problems {
+            out!("disagreement: {p}")?;
+        }
+        if o.problems.is_empty() {
+            return Ok(());
+        }
+        anyhow::bail!("scenario seed {sd} disagrees");
+    }
+    let jobs = a
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let scenario = a.scenario.display().to_string();
+    let r = campaign::campaign(
+        &s,
+        kind,
+        &db,
+        &targets,
+        campaign::CampaignSpec {
+            seed: a.seed,
+            count: a.count,
+            max_faults: a.max_faults,
+            jobs,
+        },
+        &|o: &Outcome| {
+            save(o);
+            eprintln!(
+                "bsg-hil: campaign: scenario seed {} disagrees: {}\n  reproduce: bsg-hil campaign {scenario} --scenario-seed {}  (file: {})",
+                o.seed,
+                o.problems.join("; "),
+                o.seed,
+                dir.join(format!("seed-{}.toml", o.seed)).display()
+            );
+        },
+    );
+    bsg_hil::sim::output::write_json(&a.out.join("campaign.json"), &r)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    out!(
+        "campaign {} seed {}: {} scenarios in {:.1} s on {} threads ({:.0} per s): {} fault events; {} rejections, unknown IDs and timeouts, {} explained by a fault, {} unexplained; {} disagreements",
+        s.scenario.name,
+        a.seed,
+        r.scenarios,
+        r.wall_s,
+        r.jobs,
+        r.scenarios as f64 / r.wall_s.max(1e-9),
+        r.events,
+        r.rejections,
+        r.explained,
+        r.rejections - r.explained,
+        r.disagreements.len()
+    )?;
+    out!(
+        "{:<16} {:>9} {:>8} {:>9} {:>11}",
+        "kind",
+        "scenarios",
+        "events",
+        "detected",
+        "undetected"
+    )?;
+    for (k, [n, ev, det, und]) in &r.by_kind {
+        out!("{k:<16} {n:>9} {ev:>8} {det:>9} {und:>11}")?;
+    }
+    for (why, n) in &r.undetected_reasons {
+        out!("  undetected as expected, {n}x: {why}")?;
+    }
+    out!("report: {}", a.out.join("campaign.json").display())?;
+    if !r.disagreements.is_empty() {
+        anyhow::bail!(
+            "{} of {} scenarios disagree (first seed {}): see above",
+            r.disagreements.len(),
+            r.scenarios,
+            r.disagreements[0].0
+        );
+    }
+    Ok(())
+}
+
+/// Loads `--faults FILE` against the scenario's DBC (exit 2 on any error in it).
+pub fn load_faults(s: &Scenario, file: &Path) -> anyhow::Result<FaultScenario> {
+    let db = s.load_dbc()?;
+    FaultScenario::load(file, &db).map_err(|e| UsageError(e.to_string()).into())
+}
+
+/// Writes a run's fault log as JSON lines (one per fault event) and its account; prints a line.
+pub fn write_fault_run(
+    dir: &Path,
+    s: &Scenario,
+    sc: &FaultScenario,
+    log: &HubLog,
+    acc: &Account,
+) -> anyhow::Result<()> {
+    use std::io::Write;
+    let db = s.load_dbc()?;
+    let path = dir.join("faults.jsonl");
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    for e in &log.entries {
+        if let Entry::Event {
+            t_s,
+            fault,
+            what,
+            to,
+            msg,
+        } = e
+        {
+            let line = serde_json::json!({
+                "t": (t_s * 1e6).round() / 1e6,
+                "fault": fault,
+                "kind": what,
+                "to": if *to == bsg_hil::faults::scenario::Side::A { "a" } else { "b" },
+                "message": msg.map(|m| db.messages[m].name.clone()),
+            });
+            writeln!(f, "{line}")?;
+        }
+    }
+    f.flush()?;
+    bsg_hil::sim::output::write_json(&dir.join("faults-account.json"), acc)?;
+    out!(
+        "  faults ({}): {} events; {} rejections, unknown IDs and timeouts, {} unexplained; {} missed; wrote {}/{{faults.jsonl,faults-account.json}}",
+        sc.file.display(),
+        acc.events(),
+        acc.rejections,
+        acc.unexplained.len(),
+        acc.missed.len(),
+        dir.display()
+    )?;
+    for p in acc.problems() {
+        out!("  fault account: {p}")?;
+    }
+    Ok(())
+}

@@ -1,0 +1,241 @@
+//! The fault campaign offline (`bsg-hil sim --faults`, `bsg-hil campaign`): the shipped fault
+//! scenarios give the detections the VM campaign asserts (tests/python/test_faults.py, the same
+//! counter arithmetic), the accounting finds a silent loss and a missed rejection it is shown,
+//! runs repeat exactly from their seeds, and a random campaign agrees with itself.
+
+use std::path::Path;
+
+use bsg_hil::config::Scenario;
+use bsg_hil::dbc::monitor::{Logged, RxCounts, Verdict};
+use bsg_hil::dbc::Database;
+use bsg_hil::faults::account::account;
+use bsg_hil::faults::campaign;
+use bsg_hil::faults::hub::Entry;
+use bsg_hil::faults::FaultScenario;
+use bsg_hil::sim::{self, FaultRun, SimRun};
+
+fn scenario(sets: &[&str]) -> (Scenario, Database) {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let s = Scenario::load(Path::new("config/engine-start.toml"), &sets).unwrap();
+    let db = s.load_dbc().unwrap();
+    (s, db)
+}
+
+fn run(name: &str, sets: &[&str]) -> (Scenario, Database, FaultScenario, SimRun, FaultRun) {
+    let (s, db) = scenario(sets);
+    let f = format!("tests/faults/{name}.toml");
+    let sc = FaultScenario::load(Path::new(&f), &db).unwrap();
+    let (r, fr) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    (s, db, sc, r, fr.unwrap())
+}
+
+fn counts(r: &SimRun, plant: bool, message: &str) -> RxCounts {
+    let b = r.summary.bus.as_ref().unwrap();
+    let rx = if plant { &b.plant.rx } else { &b.ecu.rx };
+    rx.iter()
+        .find(|m| m.message == message)
+        .map(|m| m.counts)
+        .unwrap_or_default()
+}
+
+fn rejected(r: &SimRun, plant: bool) -> u64 {
+    let b = r.summary.bus.as_ref().unwrap();
+    let rx = if plant { &b.plant.rx } else { &b.ecu.rx };
+    rx.iter().map(|m| m.rejected).sum()
+}
+
+fn accounted(s: &Scenario, db: &Database, sc: &FaultScenario, r: &SimRun, fr: &FaultRun) {
+    let a = account(
+        db,
+        sc,
+        &fr.log,
+        &fr.verdicts,
+        r.summary.simulated_s,
+        s.bus.monitor.sync_frames,
+    );
+    assert!(a.ok(), "{}: {:?}", sc.file.display(), a.problems());
+}
+
+#[test]
+fn the_shipped_scenarios_detect_what_the_vm_campaign_asserts() {
+    // Counter arithmetic (max_delta_counter = 1): a lost or untrusted frame leaves a gap, the
+    // next good frame is a counter jump; a jumped counter resyncs, the next good frame jumps
+    // back; n frames with one counter are n - 1 repeats and a jump back.
+    let (s, db, sc, r, fr) = run("bad-crc", &[]);
+    let c = counts(&r, true, "ECU_TorqueReq");
+    assert_eq!((c.crc_error, c.counter_jump, rejected(&r, true)), (1, 1, 2));
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("single-drop-speed", &[]);
+    let c = counts(&r, false, "INV_Status");
+    assert_eq!(
+        (c.counter_jump, rejected(&r, false), rejected(&r, true)),
+        (1, 1, 0)
+    );
+    assert_eq!(r.summary.bus.as_ref().unwrap().ecu.safe_entries, 0);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("counter-jump", &[]);
+    assert_eq!(counts(&r, true, "ECU_TorqueReq").counter_jump, 2);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("wrong-dlc", &[]);
+    let c = counts(&r, true, "ECU_TorqueReq");
+    assert_eq!((c.wrong_dlc, c.counter_jump), (1, 1));
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("repeated-counter", &[]);
+    let c = counts(&r, false, "INV_Status");
+    assert_eq!((c.counter_repeat, c.counter_jump), (2, 1));
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("out-of-range-speed", &[]);
+    assert_eq!(counts(&r, false, "INV_Status").out_of_range, 1);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("burst-drop-speed", &[]);
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert_eq!(e.safe_entries, 1);
+    assert_eq!(counts(&r, false, "INV_Status").timeouts, 1);
+    assert!(rejected(&r, false) <= 1);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("spoof-bad-e2e", &[]);
+    assert_eq!(counts(&r, true, "ECU_TorqueReq").crc_error, 5);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("random-frames", &[]);
+    let b = r.summary.bus.as_ref().unwrap();
+    assert_eq!(
+        b.ecu.unknown_ids + b.plant.unknown_ids,
+        fr.log.applied.iter().sum::<u64>()
+    );
+    assert_eq!(rejected(&r, true) + rejected(&r, false), 0);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    let (s, db, sc, r, fr) = run("spoof-valid-e2e", &["bus.monitor.second_sender=fault"]);
+    let c = counts(&r, true, "ECU_TorqueReq");
+    assert!(c.intrusion_second_sender >= 1, "{c:?}");
+    assert_eq!(
+        r.summary
+            .bus
+            .as_ref()
+            .unwrap()
+            .ecu
+            .safe_reason
+            .map(|x| x.name()),
+        Some("inverter-fault")
+    );
+    accounted(&s, &db, &sc, &r, &fr);
+}
+
+#[test]
+fn a_silent_loss_is_unexplained_and_an_accepted_bad_frame_is_missed() {
+    // The drop's event taken out of the log: the counter jump it caused has no explanation.
+    let (s, db, sc, r, mut fr) = run("single-drop-speed", &[]);
+    accounted(&s, &db, &sc, &r, &fr);
+    fr.log
+        .entries
+        .retain(|e| !matches!(e, Entry::Event { what: "drop", .. }));
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.unexplained.len(), 1, "{:?}", a.problems());
+    assert!(
+        a.unexplained[0].contains("INV_Status"),
+        "{:?}",
+        a.unexplained
+    );
+
+    // The checksum-broken frame reported accepted: a miss.
+    let (s, db, sc, r, mut fr) = run("bad-crc", &[]);
+    accounted(&s, &db, &sc, &r, &fr);
+    let bad = fr.verdicts[1]
+        .iter()
+        .position(|l| {
+            matches!(
+                l,
+                Logged::Frame {
+                    verdict: Verdict::Rejected(_),
+                    ..
+                }
+            )
+        })
+        .unwrap();
+    if let Logged::Frame { verdict, .. } = &mut fr.verdicts[1][bad] {
+        *verdict = Verdict::Accepted;
+    }
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
+
+    // A verdict lost from the tap: the pairing itself fails.
+    fr.verdicts[1].remove(bad);
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert!(a.tap_mismatch.is_some());
+}
+
+#[test]
+fn a_run_repeats_exactly_from_its_seed() {
+    let (s, db) = scenario(&[]);
+    let targets = campaign::targets(&s, s.ecu.tuning, &db).unwrap();
+    for k in 0..4 {
+        let seed = campaign::scenario_seed(99, k);
+        let text = campaign::random_scenario(seed, &db, &targets, 2);
+        assert_eq!(text, campaign::random_scenario(seed, &db, &targets, 2));
+        let sc = FaultScenario::parse(Path::new("x.toml"), &text, &db).unwrap();
+        let a = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc))
+            .unwrap()
+            .1
+            .unwrap();
+        let b = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc))
+            .unwrap()
+            .1
+            .unwrap();
+        assert_eq!(a.log.entries, b.log.entries, "{text}");
+        assert_eq!(a.verdicts, b.verdicts);
+    }
+}
+
+#[test]
+fn a_small_random_campaign_accounts_for_every_rejection() {
+    let (s, db) = scenario(&[]);
+    let targets = campaign::targets(&s, s.ecu.tuning, &db).unwrap();
+    let r = campaign::campaign(
+        &s,
+        s.ecu.tuning,
+        &db,
+        &targets,
+        campaign::CampaignSpec {
+            seed: 5,
+            count: 120,
+            max_faults: 2,
+            jobs: 2,
+        },
+        &|_| {},
+    );
+    assert_eq!(r.scenarios, 120);
+    assert!(r.disagreements.is_empty(), "{:?}", r.disagreements);
+    assert!(r.rejections > 500 && r.explained == r.rejections, "{r:?}");
+    // Every kind drawn.
+    assert_eq!(
+        r.by_kind.len(),
+        bsg_hil::faults::scenario::KINDS.len(),
+        "{:?}",
+        r.by_kind
+    );
+}
+
+#[test]
+fn a_replay_that_captures_nothing_voids_the_run() {
+    let (s, db) = scenario(&[]);
+    // BENCH_Control is never sent by a node: nothing to capture.
+    let text = "[[fault]]\nkind = \"replay\"\nmessage = \"BENCH_Control\"\nat_s = 0.1\n";
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let fr = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc))
+        .unwrap()
+        .1
+        .unwrap();
+    assert!(fr
+        .log
+        .failure
+        .as_deref()
+        .is_some_and(|f| f.contains("no frame of BENCH_Control")));
+}
