@@ -40,6 +40,8 @@ pub struct FaultAccount {
     pub detected: u64,
     /// Frames it made or changed that reached the receiver.
     pub delivered: u64,
+    /// Frames of the nodes lost to full transmit queues while it flooded the wire.
+    pub lost: u64,
     /// Frames it made or changed that the receiver accepted.
     pub accepted: u64,
     /// Of those, frames another fault acted on too (one can undo another: two checksum
@@ -118,6 +120,7 @@ pub fn account(
                 events: log.applied.get(i).copied().unwrap_or(0),
                 detected: 0,
                 delivered: 0,
+                lost: 0,
                 accepted: 0,
                 accepted_shared: 0,
                 undetected_because: None,
@@ -232,10 +235,13 @@ pub fn account(
                     what,
                 } if to == side => {
                     judge_timeouts(t_s - 1e-9, &disturbed, &recent, &mut acc);
-                    let fault = match (fault, what) {
-                        (Some(f), _) => f,
-                        (None, _) => match last_flood(sc.faults.len()) {
-                            Some(f) => f,
+                    let fault = match fault {
+                        Some(f) => f,
+                        None => match last_flood(sc.faults.len()) {
+                            Some(f) => {
+                                acc.faults[f].lost += 1;
+                                f
+                            }
                             None => continue,
                         },
                     };
@@ -407,7 +413,7 @@ pub fn account(
                 Some("its frames arrived valid and within the timeout")
             }
             // A flood that delayed frames but lost none nor made one late.
-            Kind::Flood { .. } => Some("the frames it delayed still arrived in time"),
+            Kind::Flood { .. } if a.lost == 0 => Some("the frames it delayed still arrived in time"),
             _ if touched.is_empty() => Some("it touched no message"),
             _ if unguarded => Some("the message has neither counter nor timeout"),
             _ if near_end => Some("its last event was within a timeout of the end of the run"),

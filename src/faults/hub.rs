@@ -779,9 +779,15 @@ impl State {
                     if let Some(w) = &mut self.wire {
                         self.fs[i].flood = Some(w.add_flood(id, dlc, load, t_s, end));
                     }
-                    for side in [Side::A, Side::B] {
-                        self.event(t, Some(i), "flood", side, None);
-                    }
+                    // One event (it is one fault acting), logged for both receiving sides.
+                    self.event(t, Some(i), "flood", Side::A, None);
+                    self.log.entries.push(Entry::Event {
+                        t_s,
+                        fault: Some(i),
+                        what: "flood",
+                        to: Side::B,
+                        msg: None,
+                    });
                 }
                 if f.flood_sent {
                     // The flood's frames are also sent to `to` (straight, not on the wire).
