@@ -25,6 +25,7 @@ pub mod config;
 pub mod dbc;
 pub mod ecu;
 pub mod faults;
+pub mod ident;
 pub mod node;
 pub mod plant;
 pub mod rt;

@@ -32,23 +32,29 @@ pub struct EcuRow {
     pub saturated: bool,
     /// Inverter feedback usable.
     pub feedback_valid: bool,
+    /// The BSG speed the ECU read this cycle (the inverter's report, as received).
+    pub bsg_speed_rad_s: f64,
+    /// The identification's excitation in the request (`[ecu.identify]`; 0 without).
+    pub excitation_nm: f64,
 }
 
 /// Header of ecu-trace.csv.
 pub const ECU_TRACE_HEADER: &str =
-    "t_s,speed_ref_rad_s,torque_request_nm,ecu_state,saturated,feedback_valid";
+    "t_s,speed_ref_rad_s,torque_request_nm,ecu_state,saturated,feedback_valid,bsg_speed_rad_s,excitation_nm";
 
 /// Writes one ECU row (no header); the state by its code.
 pub fn write_ecu_row(w: &mut impl Write, r: &EcuRow) -> std::io::Result<()> {
     writeln!(
         w,
-        "{:.6},{:.4},{:.4},{},{},{}",
+        "{:.6},{:.4},{:.4},{},{},{},{:.5},{:.5}",
         r.t_s,
         r.speed_ref_rad_s,
         r.torque_request_nm,
         r.state.code(),
         u8::from(r.saturated),
-        u8::from(r.feedback_valid)
+        u8::from(r.feedback_valid),
+        r.bsg_speed_rad_s,
+        r.excitation_nm
     )
 }
 
@@ -62,13 +68,16 @@ pub fn read_ecu_csv(path: &Path) -> std::io::Result<(Vec<EcuRow>, usize)> {
             .get(3)
             .and_then(|&c| EcuState::from_code(c as u8).filter(|_| c.fract() == 0.0));
         match (v.len(), state) {
-            (6, Some(state)) => rows.push(EcuRow {
+            // 8 columns; 6 in files written before the speed and excitation columns.
+            (6 | 8, Some(state)) => rows.push(EcuRow {
                 t_s: v[0],
                 speed_ref_rad_s: v[1],
                 torque_request_nm: v[2],
                 state,
                 saturated: v[4] != 0.0,
                 feedback_valid: v[5] != 0.0,
+                bsg_speed_rad_s: v.get(6).copied().unwrap_or(f64::NAN),
+                excitation_nm: v.get(7).copied().unwrap_or(0.0),
             }),
             _ => bad += 1,
         }

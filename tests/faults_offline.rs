@@ -113,6 +113,41 @@ fn the_shipped_scenarios_detect_what_the_vm_campaign_asserts() {
     assert_eq!(rejected(&r, true) + rejected(&r, false), 0);
     accounted(&s, &db, &sc, &r, &fr);
 
+    let (s, db, sc, r, fr) = run("spoof-wrong-counter", &[]);
+    assert_eq!(counts(&r, true, "ECU_TorqueReq").counter_jump, 2);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    // Beyond the timeout: the safe state for lost feedback.
+    let (s, db, sc, r, fr) = run("delay-speed", &[]);
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert!(e.safe_entries >= 1 && counts(&r, false, "INV_Status").timeouts >= 1);
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("feedback-lost"));
+    accounted(&s, &db, &sc, &r, &fr);
+
+    // Valid E2E, a frozen value: only plausibility sees it.
+    let (s, db, sc, r, fr) = run("stuck-speed", &[]);
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("implausible"));
+    assert_eq!(rejected(&r, false), 0);
+    accounted(&s, &db, &sc, &r, &fr);
+
+    // A flood at 95 %: both sides time out; only counter jumps and timeouts, no content error.
+    let (s, db, sc, r, fr) = run("flood-95", &[]);
+    assert!(counts(&r, false, "INV_Status").timeouts >= 1);
+    assert!(counts(&r, true, "ECU_TorqueReq").timeouts >= 1);
+    let b = r.summary.bus.as_ref().unwrap();
+    assert_eq!(b.ecu.safe_reason.map(|x| x.name()), Some("feedback-lost"));
+    for m in b.ecu.rx.iter().chain(&b.plant.rx) {
+        let c = m.counts;
+        assert_eq!(
+            c.crc_error + c.wrong_dlc + c.out_of_range,
+            0,
+            "{}",
+            m.message
+        );
+    }
+    accounted(&s, &db, &sc, &r, &fr);
+
     let (s, db, sc, r, fr) = run("spoof-valid-e2e", &["bus.monitor.second_sender=fault"]);
     let c = counts(&r, true, "ECU_TorqueReq");
     assert!(c.intrusion_second_sender >= 1, "{c:?}");
@@ -164,6 +199,54 @@ fn a_silent_loss_is_unexplained_and_an_accepted_bad_frame_is_missed() {
         *verdict = Verdict::Accepted;
     }
     let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
+
+    // A genuine frame's checksum error while a delay disturbs the message: a delay changes
+    // no byte, so it cannot explain it.
+    let (s, db, sc, r, mut fr) = run("delay-speed", &[]);
+    accounted(&s, &db, &sc, &r, &fr);
+    let clean = fr
+        .log
+        .entries
+        .iter()
+        .filter(|e| matches!(e, Entry::Delivered { to: bsg_hil::faults::scenario::Side::A, .. }))
+        .position(|e| {
+            matches!(e, Entry::Delivered { t_s, tag, .. } if tag.fault.is_none() && *t_s > 0.06)
+        })
+        .unwrap();
+    let frames: Vec<usize> = (0..fr.verdicts[0].len())
+        .filter(|&i| matches!(fr.verdicts[0][i], Logged::Frame { .. }))
+        .collect();
+    if let Logged::Frame { verdict, .. } = &mut fr.verdicts[0][frames[clean]] {
+        *verdict = Verdict::Rejected(bsg_hil::dbc::monitor::Reject::CrcError);
+    }
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.unexplained.len(), 1, "{:?}", a.problems());
+
+    // A checksum broken and then delayed: still a frame that must be rejected.
+    let (s, db) = scenario(&[]);
+    let text = "[[fault]]\nkind = \"bad_crc\"\nmessage = \"ECU_TorqueReq\"\nat_s = 0.1\n\
+                [[fault]]\nkind = \"delay\"\nmessage = \"ECU_TorqueReq\"\nat_s = 0.1\ndelay_s = 0.0005\n";
+    let sc2 = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let (r2, fr2) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc2)).unwrap();
+    let mut fr2 = fr2.unwrap();
+    accounted(&s, &db, &sc2, &r2, &fr2);
+    let bad = fr2.verdicts[1]
+        .iter()
+        .position(|l| {
+            matches!(
+                l,
+                Logged::Frame {
+                    verdict: Verdict::Rejected(_),
+                    ..
+                }
+            )
+        })
+        .unwrap();
+    if let Logged::Frame { verdict, .. } = &mut fr2.verdicts[1][bad] {
+        *verdict = Verdict::Accepted;
+    }
+    let a = account(&db, &sc2, &fr2.log, &fr2.verdicts, 0.8, 2);
     assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
 
     // A verdict lost from the tap: the pairing itself fails.

@@ -413,9 +413,13 @@ pub fn bench(a: BenchArgs, log: LogFormat) -> anyhow::Result<()> {
     let ratio = s.ratio();
     let (mut rows, bad) = trace::read_trace_csv(&a.out.join("plant-trace.csv"), ratio)
         .context("reading the plant's trace")?;
-    if let Ok((ecu_rows, _)) = trace::read_ecu_csv(&a.out.join("ecu-trace.csv")) {
-        trace::merge_ecu(&mut rows, &ecu_rows);
-    }
+    let ecu_trace = match trace::read_ecu_csv(&a.out.join("ecu-trace.csv")) {
+        Ok((ecu_rows, _)) => {
+            trace::merge_ecu(&mut rows, &ecu_rows);
+            ecu_rows
+        }
+        Err(_) => Vec::new(),
+    };
     // The ECU process computed the same tuning from the same scenario at its start-up.
     let tuning = bsg_hil::ecu::tuning::compute(&s.ecu_params(), kind)?;
     let facts = RunFacts {
@@ -431,6 +435,7 @@ pub fn bench(a: BenchArgs, log: LogFormat) -> anyhow::Result<()> {
     let run = sim::SimRun {
         trace: rows,
         summary,
+        ecu_trace,
     };
     output::write_run(&a.out, &run, ratio)?;
     let frames_rejected: u64 = plant_rep

@@ -17,6 +17,7 @@ pub mod bench;
 pub mod campaign;
 pub mod config_cmd;
 pub mod dbc;
+pub mod identify;
 pub mod monitor;
 pub mod plot_drive;
 pub mod proc;
@@ -71,6 +72,10 @@ enum Cmd {
     /// A random fault campaign offline: thousands of fault scenarios (kind, message, time,
     /// duration from a seed) through the offline gateway, every rejection accounted for.
     Campaign(campaign::CampaignArgs),
+    /// Identify the belt's resonances through the inverter (an excitation at idle,
+    /// `[ecu.identify]`): Ω0 and Ω02 with bounds, a Bode plot with the fit, the tunings both
+    /// designs get from them; offline, or from a bench run's record (--from-run).
+    Identify(identify::IdentifyArgs),
     /// The main job: run plant and ECU as real-time processes on a bus, record the bus, and write
     /// the same summary, trace and plots as `sim`, plus timing and a comparison with the offline
     /// sim.
@@ -198,6 +203,7 @@ fn run(cmd: Cmd, log: LogFormat) -> anyhow::Result<()> {
     match cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
         Cmd::Campaign(a) => campaign::run(a),
+        Cmd::Identify(a) => identify::run(a),
         Cmd::Bench(a) => bench::bench(a, log),
         Cmd::Plant(a) => proc::plant(a),
         Cmd::Ecu(a) => proc::ecu(a),

@@ -308,6 +308,13 @@ pub const BOUNDS: &[Bound] = &[
         "as engine.inertia_kg_m2",
     ),
     b("ecu.assumed.ratio", 0.1, 20.0, "a belt ratio"),
+    b("ecu.identify.amplitude_nm", 0.01, 1000.0, "an excitation torque"),
+    b("ecu.identify.f_min_hz", 0.01, 1000.0, "a frequency"),
+    b("ecu.identify.f_max_hz", 0.02, 5000.0, "a frequency"),
+    b("ecu.identify.duration_s", 0.01, 3600.0, "an excitation length"),
+    b("ecu.identify.settle_s", 0.0, 600.0, "a wait"),
+    b("ecu.identify.period_s", 0.01, 100.0, "a multisine period"),
+    b("ecu.identify.seed", 1.0, 32767.0, "an LFSR seed (15 bits)"),
     b(
         "ecu.assumed.torque_time_constant_s",
         1e-6,

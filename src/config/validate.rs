@@ -192,6 +192,24 @@ impl Scenario {
         );
         c.release.validate(&mut v);
         c.assumed.validate(&mut v);
+        if let Some(id) = &c.identify {
+            id.validate(&mut v);
+            if self.vehicle.is_some() {
+                v.fail(
+                    "ecu.identify",
+                    "identifies the belt at idle after an engine start; not with [vehicle]".into(),
+                );
+            }
+            if id.f_max_hz * c.cycle_s > 0.25 {
+                v.fail(
+                    "ecu.identify.f_max_hz",
+                    format!(
+                        "{} Hz needs at least 4 ECU cycles per period (ecu.cycle_s = {} s)",
+                        id.f_max_hz, c.cycle_s
+                    ),
+                );
+            }
+        }
         if self.vehicle.is_some() && !c.release.is_step() {
             v.fail(
                 "ecu.release",

@@ -288,6 +288,8 @@ pub enum Logged {
         t_s: f64,
         /// Identifier.
         id: u32,
+        /// 29-bit identifier.
+        extended: bool,
         /// The verdict.
         verdict: Verdict,
     },
@@ -363,7 +365,12 @@ impl Monitor {
     pub fn on_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
         let verdict = self.judge_frame(t_s, id, extended, data);
         if let Some(log) = &mut self.log {
-            log.push(Logged::Frame { t_s, id, verdict });
+            log.push(Logged::Frame {
+                t_s,
+                id,
+                extended,
+                verdict,
+            });
         }
         verdict
     }

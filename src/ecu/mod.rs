@@ -18,6 +18,7 @@
 //!
 //! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
+pub mod excitation;
 pub mod filter;
 pub mod hybrid;
 pub mod limits;
@@ -265,6 +266,10 @@ pub struct Ecu {
     notch: Option<filter::Biquad>,
     notch_primed: bool,
     release: release::Release,
+    /// `[ecu.identify]`: the excitation, from the release + its settle time.
+    excitation: Option<excitation::Excitation>,
+    /// The excitation's value this cycle (0 outside it).
+    excitation_nm: f64,
     release_torque_nm: f64,
     /// The cranking request low-passed over `RAMP_FROM_MEAN_S`: where a ramp release starts
     /// (the request itself chatters on an unstable loop).
@@ -313,6 +318,8 @@ impl Ecu {
             moved_since_start: false,
             notch: tuning.measurement_notch,
             notch_primed: false,
+            excitation: s.ecu.identify.as_ref().map(excitation::Excitation::new),
+            excitation_nm: 0.0,
             release: release::Release::new(
                 &s.ecu.release,
                 &s.model,
@@ -340,6 +347,11 @@ impl Ecu {
         &self.tuning
     }
 
+    /// The excitation added this cycle (`[ecu.identify]`; 0 outside it).
+    pub fn excitation_nm(&self) -> f64 {
+        self.excitation_nm
+    }
+
     /// When speed control was released (engine took over), if it was.
     pub fn release_time_s(&self) -> Option<f64> {
         self.release_time_s
@@ -354,6 +366,7 @@ impl Ecu {
     pub fn step(&mut self, inp: &EcuInputs, dt_s: f64) -> EcuOutputs {
         let t = self.t_s;
         self.t_s += dt_s;
+        self.excitation_nm = 0.0;
         let trouble = if inp.intrusion {
             Some(SafeReason::Intrusion)
         } else if self.feedback_seen && !inp.feedback_valid {
@@ -483,6 +496,17 @@ impl Ecu {
                         self.held_cycles += 1;
                     }
                     out.torque_request_nm = self.release_torque_nm;
+                    // The identification's excitation on top, within the torque available.
+                    if let (Some(x), Some(rel)) = (&self.excitation, self.release_time_s) {
+                        self.excitation_nm = x.value_nm(t - rel - x.config().settle_s);
+                        let lim = torque_limit_nm(
+                            self.max_torque_nm,
+                            self.max_power_w,
+                            inp.bsg_speed_rad_s,
+                        );
+                        out.torque_request_nm =
+                            (self.release_torque_nm + self.excitation_nm).clamp(-lim, lim);
+                    }
                 } else if !inp.feedback_fresh {
                     // No new accepted inverter status this cycle: hold the last request,
                     // compute nothing from stale data (as while cranking).

@@ -83,6 +83,9 @@ pub struct EcuConfig {
     /// The plant the ECU designs from, where it differs from the plant that runs (model error).
     #[serde(default)]
     pub assumed: AssumedPlant,
+    /// A torque excitation once the engine idles, to identify the belt (`bsg-hil identify`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub identify: Option<super::excitation::IdentifyConfig>,
 }
 
 /// `[ecu.assumed]`: the plant parameters the ECU designs its tuning, notch, idle damping and

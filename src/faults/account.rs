@@ -25,8 +25,8 @@
 //! a disagreement.
 
 use super::hub::{bit, Entry, HubLog, Tag};
-use super::scenario::{FaultScenario, Kind, Side};
-use crate::dbc::monitor::{Logged, Verdict};
+use super::scenario::{FaultScenario, InjectE2e, Kind, Side};
+use crate::dbc::monitor::{Logged, Reject, Verdict};
 use crate::dbc::Database;
 
 /// One fault's account.
@@ -153,8 +153,13 @@ pub fn account(
         let mut open: Vec<Option<f64>> = vec![None; nm];
         for l in &verdicts[si] {
             match *l {
-                Logged::Frame { t_s, id, verdict } => {
-                    let Some((m, _)) = db.by_id(id, false).or(db.by_id(id, true)) else {
+                Logged::Frame {
+                    t_s,
+                    id,
+                    extended,
+                    verdict,
+                } => {
+                    let Some((m, _)) = db.by_id(id, extended) else {
                         continue;
                     };
                     if verdict == Verdict::Accepted {
@@ -182,10 +187,15 @@ pub fn account(
         // The faults that disturb each message (a mask, and the last), and since when.
         let mut disturbed: Vec<Option<(Tag, f64)>> = vec![None; nm];
         let mut recent: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, 0); nm];
-        let frames: Vec<(f64, u32, Verdict)> = verdicts[si]
+        let frames: Vec<(f64, u32, bool, Verdict)> = verdicts[si]
             .iter()
             .filter_map(|l| match *l {
-                Logged::Frame { t_s, id, verdict } => Some((t_s, id, verdict)),
+                Logged::Frame {
+                    t_s,
+                    id,
+                    extended,
+                    verdict,
+                } => Some((t_s, id, extended, verdict)),
                 Logged::Timeout { .. } => None,
             })
             .collect();
@@ -252,7 +262,7 @@ pub fn account(
                     // frame of an unknown ID none.
                     let all: Vec<usize> = match (msg, what) {
                         (Some(m), _) => vec![m],
-                        (None, "flood" | "flood_end" | "queue_full") => (0..nm).collect(),
+                        (None, "flood" | "flood_end") => (0..nm).collect(),
                         (None, _) => Vec::new(),
                     };
                     for m in all {
@@ -261,9 +271,15 @@ pub fn account(
                         last_event[fault][si][m] = t_s;
                     }
                 }
-                Entry::Delivered { t_s, to, id, tag } if to == side => {
+                Entry::Delivered {
+                    t_s,
+                    to,
+                    id,
+                    extended,
+                    tag,
+                } if to == side => {
                     judge_timeouts(t_s - 1e-9, &disturbed, &recent, &mut acc);
-                    let Some(&(vt, vid, verdict)) = frames.get(k) else {
+                    let Some(&(vt, vid, vext, verdict)) = frames.get(k) else {
                         acc.tap_mismatch = Some(format!(
                             "the {} was handed {} frames or more, its monitor judged {}",
                             side_name(side),
@@ -273,15 +289,22 @@ pub fn account(
                         break;
                     };
                     k += 1;
-                    if vid != id || (vt - t_s).abs() > 1e-9 {
+                    if vid != id || vext != extended || (vt - t_s).abs() > 1e-9 {
                         acc.tap_mismatch = Some(format!(
                             "the {}'s frame {k}: handed 0x{id:X} at {t_s:.6} s, judged 0x{vid:X} at {vt:.6} s",
                             side_name(side)
                         ));
                         break;
                     }
-                    let mi = db.by_id(id, false).or(db.by_id(id, true)).map(|m| m.0);
+                    let mi = db.by_id(id, extended).map(|m| m.0);
                     let bad = !matches!(verdict, Verdict::Accepted);
+                    // A length, checksum or range rejection judges the bytes: only a fault that
+                    // changed them (or made the frame) explains it; a delay, a drop, a flood
+                    // never does.
+                    let content = matches!(
+                        verdict,
+                        Verdict::Rejected(Reject::WrongDlc | Reject::CrcError | Reject::OutOfRange)
+                    );
                     let sent_s = tag.sent_ns as f64 * 1e-9;
 
                     acc.rejections += u64::from(bad);
@@ -308,7 +331,9 @@ pub fn account(
                                 recent[m] = (t_s, f);
                                 last_event[f][si][m] = t_s;
                             }
-                            if bad {
+                            if bad && content && !tag.changed {
+                                acc.unexplained.push(what());
+                            } else if bad {
                                 credit(&mut acc, by);
                             } else {
                                 let shared = (tag.faults & !bit(f)) != 0;
@@ -326,8 +351,8 @@ pub fn account(
                             }
                         }
                         (None, Some(m)) if bad => match disturbed[m] {
-                            Some((by, _)) => credit(&mut acc, by),
-                            None => acc.unexplained.push(what()),
+                            Some((by, _)) if !content => credit(&mut acc, by),
+                            _ => acc.unexplained.push(what()),
                         },
                         // A genuine frame sent after the disturbance, accepted: the message is
                         // back in order (one sent before it was still in flight).
@@ -376,19 +401,29 @@ pub fn account(
                 !e.is_finite() || !qualified[s][m].iter().any(|&(a, b)| a <= e && e < b)
             })
         });
+        let has_counter = touched.iter().all(|&m| db.messages[m].counter.is_some());
         let why: Option<&'static str> = match &f.kind {
-            // Frames that arrive valid: what E2E cannot see.
+            // Frames that arrive valid: what E2E cannot see. Not a frozen counter past its
+            // first frame, a duplicate or a wrong counter where the message has a counter: the
+            // receiver must see those (unless it had not qualified the message, below).
             Kind::Override { .. }
             | Kind::Stuck { .. }
-            | Kind::Inject { .. }
+            | Kind::Inject {
+                e2e: InjectE2e::Valid,
+                ..
+            }
             | Kind::Replay { .. }
             | Kind::Corrupt(_)
-            | Kind::CounterFreeze
-            | Kind::Duplicate
             | Kind::Random { .. }
-                if a.accepted > 0 || a.events == 0 =>
+                if a.accepted > 0 =>
             {
                 Some("its frames arrived as valid frames (E2E cannot see them)")
+            }
+            Kind::CounterFreeze if a.accepted > 0 && a.events == 1 => {
+                Some("its one frame kept its own counter (nothing changed)")
+            }
+            Kind::Duplicate if a.accepted > 0 && !has_counter => {
+                Some("its copies arrived valid: the message has no counter to repeat")
             }
             // A later fault dropped every frame it changed.
             Kind::BadCrc

@@ -301,7 +301,19 @@ pub fn run_one(s: &Scenario, kind: TuningKind, db: &Database, seed: u64, toml: &
         }
     };
     let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
-        crate::sim::run_with_faults(s, kind, Some(&sc))
+        crate::sim::run_with_faults(s, kind, Some(&sc)).map(|(r, fr)| {
+            let a = fr.as_ref().map(|fr| {
+                account(
+                    db,
+                    &sc,
+                    &fr.log,
+                    &fr.verdicts,
+                    r.summary.simulated_s,
+                    s.bus.monitor.sync_frames,
+                )
+            });
+            (r, fr, a)
+        })
     }));
     match run {
         Err(p) => {
@@ -313,8 +325,8 @@ pub fn run_one(s: &Scenario, kind: TuningKind, db: &Database, seed: u64, toml: &
             out.problems.push(format!("panic: {msg}"));
         }
         Ok(Err(e)) => out.problems.push(format!("the run failed: {e}")),
-        Ok(Ok((r, fr))) => {
-            let Some(fr) = fr else {
+        Ok(Ok((r, fr, a))) => {
+            let (Some(fr), Some(a)) = (fr, a) else {
                 out.problems.push("no fault log".into());
                 return out;
             };
@@ -324,14 +336,6 @@ pub fn run_one(s: &Scenario, kind: TuningKind, db: &Database, seed: u64, toml: &
             if r.summary.diverged {
                 out.problems.push("the simulation diverged".into());
             }
-            let a = account(
-                db,
-                &sc,
-                &fr.log,
-                &fr.verdicts,
-                r.summary.simulated_s,
-                s.bus.monitor.sync_frames,
-            );
             out.problems.extend(a.problems());
             out.account = Some(a);
         }
@@ -351,8 +355,8 @@ pub fn targets(s: &Scenario, kind: TuningKind, db: &Database) -> Result<Targets,
     let mut to: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
     for (side, v) in fr.verdicts.iter().enumerate() {
         for l in v {
-            if let crate::dbc::monitor::Logged::Frame { id, .. } = l {
-                if let Some((mi, _)) = db.by_id(*id, false).or(db.by_id(*id, true)) {
+            if let crate::dbc::monitor::Logged::Frame { id, extended, .. } = l {
+                if let Some((mi, _)) = db.by_id(*id, *extended) {
                     if !to[side].contains(&mi) {
                         to[side].push(mi);
                     }

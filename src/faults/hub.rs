@@ -42,6 +42,21 @@ pub struct Tag {
     pub must_reject: bool,
     /// When the frame was first sent (by its node, or by the injector).
     pub sent_ns: i64,
+    /// Its bytes are not what its sender sent (changed, forged, replayed): only then can a
+    /// content rejection (length, checksum, range) be a fault's doing.
+    pub changed: bool,
+}
+
+/// A frame the receiver must reject on its content alone: length, checksum, a value out of
+/// range.
+fn content_bad(m: &crate::dbc::MessageDef, frame: &Frame) -> bool {
+    if usize::from(frame.len) != m.size || !e2e::crc_ok(m, frame.payload()) {
+        return true;
+    }
+    let mut v = vec![0.0; m.signals.len()];
+    codec::decode(m, frame.payload(), &mut v)
+        .out_of_range
+        .is_some()
 }
 
 /// One line of the hub's log, in the order things happened.
@@ -68,6 +83,8 @@ pub enum Entry {
         to: Side,
         /// Identifier.
         id: u32,
+        /// 29-bit identifier.
+        extended: bool,
         /// What made or changed it, and when it was first sent.
         tag: Tag,
     },
@@ -290,6 +307,7 @@ impl Bus for Endpoint {
                 t_s: now as f64 * 1e-9,
                 to: self.side,
                 id: frame.id,
+                extended: frame.extended,
                 tag,
             });
             return Ok(Some(frame));
@@ -317,7 +335,10 @@ impl State {
         msg: Option<usize>,
     ) {
         if let Some(i) = fault {
-            if !matches!(what, "reorder_release" | "replay_capture" | "flood_end") {
+            if !matches!(
+                what,
+                "reorder_release" | "replay_capture" | "flood_end" | "queue_full"
+            ) {
                 self.log.applied[i] += 1;
             }
         }
@@ -388,7 +409,14 @@ impl State {
                 (to, frame, tag, t),
             ) {
                 let msg = self.db.by_id(frame.id, frame.extended).map(|m| m.0);
-                self.event(t, None, "queue_full", to, msg);
+                // The flood that filled the queue: the one running, else the last one before.
+                let cause = self
+                    .floods
+                    .iter()
+                    .filter(|&&(_, a, _)| a <= t)
+                    .max_by_key(|&&(_, a, b)| (b >= t, a))
+                    .map(|f| f.0);
+                self.event(t, cause, "queue_full", to, msg);
             }
             return;
         }
@@ -472,6 +500,7 @@ impl State {
     ) -> Vec<(f64, Frame, Tag)> {
         let t = Self::t_s(now);
         let to = dir.to();
+        // (delay, frame, tag, a duplicate's extra copy)
         let mut out = vec![(
             0.0,
             frame,
@@ -479,10 +508,11 @@ impl State {
                 sent_ns: now,
                 ..Tag::default()
             },
+            false,
         )];
+        let original = frame;
         let mut released = Vec::new();
         let mut frame = frame;
-        let mut mask = 0u64;
         for i in 0..self.faults.len() {
             let f = &self.faults[i];
             if f.kind.is_injector() || f.direction.is_some_and(|d| d != dir) {
@@ -496,7 +526,7 @@ impl State {
                 if let Some(held) = self.fs[i].held.take() {
                     // The next frame goes first, then the one held back (as it was).
                     self.event(now, Some(i), "reorder_release", to, mi);
-                    released.push((0.0, held.0, held.1));
+                    released.push((0.0, held.0, held.1, false));
                     continue;
                 }
             }
@@ -509,30 +539,27 @@ impl State {
             }
             let kind = self.faults[i].kind.clone();
             let name = kind.name();
-            mask |= bit(i);
-            let tagged = Tag {
-                fault: Some(i),
-                faults: mask,
-                must_reject: false,
-                sent_ns: now,
-            };
+            // This fault joins every entry's tag; what an earlier one made it keeps.
+            for e in &mut out {
+                e.2.fault = Some(i);
+                e.2.faults |= bit(i);
+            }
             match kind {
                 Kind::Drop | Kind::Blackout => {
                     self.event(now, Some(i), name, to, mi);
-                    return released;
+                    return released.into_iter().map(|e| (e.0, e.1, e.2)).collect();
                 }
                 Kind::Delay { delay_s } => {
                     self.event(now, Some(i), name, to, mi);
-                    out = out
-                        .into_iter()
-                        .map(|(d, fr, _)| (d + delay_s, fr, tagged))
-                        .collect();
+                    for e in &mut out {
+                        e.0 += delay_s;
+                    }
                     continue;
                 }
                 Kind::Reorder => {
-                    self.fs[i].held = Some((frame, tagged));
+                    self.fs[i].held = Some((frame, out[0].2));
                     self.event(now, Some(i), name, to, mi);
-                    return released;
+                    return released.into_iter().map(|e| (e.0, e.1, e.2)).collect();
                 }
                 Kind::Duplicate => {
                     self.event(now, Some(i), name, to, mi);
@@ -540,49 +567,33 @@ impl State {
                     let has_counter = mi.is_some_and(|m| self.db.messages[m].counter.is_some());
                     let copies: Vec<_> = out
                         .iter()
-                        .map(|&(d, fr, _)| {
-                            (
-                                d,
-                                fr,
-                                Tag {
-                                    fault: Some(i),
-                                    faults: mask,
-                                    must_reject: has_counter,
-                                    sent_ns: now,
-                                },
-                            )
+                        .map(|&(d, fr, mut tag, _)| {
+                            tag.must_reject |= has_counter;
+                            (d, fr, tag, true)
                         })
                         .collect();
-                    out = out.into_iter().map(|(d, fr, _)| (d, fr, tagged)).collect();
                     out.extend(copies);
                     continue;
                 }
                 _ => {}
             }
             let Some(m_ix) = mi else { continue };
-            let changed = self.change(i, &kind, m_ix, &mut frame);
+            self.change(i, &kind, m_ix, &mut frame);
             self.event(now, Some(i), name, to, mi);
             let m = &self.db.messages[m_ix];
-            let wrong_len = usize::from(frame.len) != m.size;
-            let must_reject = wrong_len
-                || !e2e::crc_ok(m, frame.payload())
-                || (m.secoc.is_some() && changed)
-                || {
-                    let mut v = vec![0.0; m.signals.len()];
-                    codec::decode(m, frame.payload(), &mut v)
-                        .out_of_range
-                        .is_some()
-                };
-            let tag = Tag {
-                fault: Some(i),
-                faults: mask,
-                must_reject,
-                sent_ns: now,
-            };
-            out = out.into_iter().map(|(d, _, _)| (d, frame, tag)).collect();
+            let changed = frame.len != original.len || frame.payload() != original.payload();
+            // Judged on the bytes as they now are (a second fault can undo a first), and a
+            // changed authenticated frame never verifies without the key.
+            let bad = content_bad(m, &frame) || (m.secoc.is_some() && changed);
+            let has_counter = m.counter.is_some();
+            for e in &mut out {
+                e.1 = frame;
+                e.2.changed = changed;
+                e.2.must_reject = bad || (e.3 && has_counter);
+            }
         }
         out.extend(released);
-        out
+        out.into_iter().map(|e| (e.0, e.1, e.2)).collect()
     }
 
     /// Applies a changing kind to `frame`; true if its bytes changed.
@@ -658,7 +669,10 @@ impl State {
         let t_s = Self::t_s(t);
         let to = f.send_to;
         let tester = 2 + i;
+        // Always later than now (a period below a nanosecond would repeat forever at one
+        // instant).
         let again = |st: &mut State, at: i64| {
+            let at = at.max(t + 1);
             st.seq += 1;
             st.jobs.push(Reverse(Timed {
                 t_ns: at,
@@ -675,9 +689,10 @@ impl State {
                 let mi = f.message.unwrap_or(0);
                 let m = &self.db.messages[mi];
                 let base = *self.fs[i].base.get_or_insert_with(|| {
+                    // Every signal at physical 0 (as the gateway encodes), then those given.
                     let mut fr = Frame::new(m.id, m.extended, &vec![0u8; m.size]);
-                    for &(si, v) in signals {
-                        let s = &m.signals[si];
+                    for (si, s) in m.signals.iter().enumerate() {
+                        let v = signals.iter().find(|x| x.0 == si).map_or(0.0, |x| x.1);
                         if let Some(raw) = super::scenario::raw_fitting(s, v) {
                             codec::insert_raw(s, raw, &mut fr.data[..m.size], m.size);
                         }
@@ -708,8 +723,11 @@ impl State {
                 let tag = Tag {
                     fault: Some(i),
                     faults: bit(i),
-                    must_reject: mode == InjectE2e::BadCrc || m.secoc.is_some(),
+                    must_reject: mode == InjectE2e::BadCrc
+                        || m.secoc.is_some()
+                        || content_bad(m, &fr),
                     sent_ns: t,
+                    changed: true,
                 };
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "inject", to, Some(mi));
@@ -731,6 +749,7 @@ impl State {
                     faults: bit(i),
                     must_reject: self.db.messages[mi].secoc.is_some(),
                     sent_ns: t,
+                    changed: true,
                 };
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "replay", to, Some(mi));
@@ -753,8 +772,9 @@ impl State {
                 let tag = Tag {
                     fault: Some(i),
                     faults: bit(i),
-                    must_reject: mi.is_none(),
+                    must_reject: mi.is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
                     sent_ns: t,
+                    changed: true,
                 };
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "random", to, mi);
@@ -802,8 +822,10 @@ impl State {
                             Tag {
                                 fault: Some(i),
                                 faults: bit(i),
-                                must_reject: mi.is_none(),
+                                must_reject: mi
+                                    .is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
                                 sent_ns: t,
+                                changed: true,
                             },
                         ),
                     }));

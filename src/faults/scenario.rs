@@ -390,7 +390,8 @@ fn one_of<'t>(
 /// The raw value a physical value needs, if it fits the signal's bits (range not checked: an
 /// out-of-range value is a fault of its own).
 pub fn raw_fitting(s: &crate::dbc::SignalDef, value: f64) -> Option<u64> {
-    let raw = ((value - s.offset) / s.factor).round();
+    // Ties to even, as Python's round() (the gateway's encoder).
+    let raw = ((value - s.offset) / s.factor).round_ties_even();
     if !raw.is_finite() {
         return None;
     }
@@ -615,9 +616,11 @@ fn fault(
         "corrupt" => {
             let (_, m) = message.expect("corrupt has a message");
             let width = 8 * m.size as i64;
-            Kind::Corrupt(match t.get("bits") {
-                None => Bits::Positions(vec![17]),
-                Some(Value::Array(a)) => {
+            // The default, [17], is checked like a list given (a message of two bytes or
+            // fewer has no bit 17).
+            let default = Value::Array(vec![Value::Integer(17)]);
+            Kind::Corrupt(match t.get("bits").unwrap_or(&default) {
+                Value::Array(a) => {
                     let ok: Option<Vec<u32>> = a
                         .iter()
                         .map(|b| match b {
@@ -640,8 +643,8 @@ fn fault(
                         }
                     }
                 }
-                Some(Value::Integer(n)) if (1..=width).contains(n) => Bits::Random(*n as u32),
-                Some(_) => {
+                Value::Integer(n) if (1..=width).contains(n) => Bits::Random(*n as u32),
+                _ => {
                     return Err(cx.err(
                         "bits",
                         format!(

@@ -89,6 +89,8 @@ pub struct EcuNode {
     roles: Resolved,
     mon: Monitor,
     out: Outbox,
+    /// The BSG speed read this cycle (traced).
+    speed_read_rad_s: f64,
     cycle_s: f64,
     last: Option<EcuOutputs>,
     feedback_valid: bool,
@@ -164,6 +166,7 @@ impl EcuNode {
                 .unwrap_or(p.safety.ecu_max_speed_rpm),
             out: Outbox::new(db, &roles.ecu_tx(), t0_s, super::TX_TOL_S)?,
             mon: Monitor::new(db, p.monitor),
+            speed_read_rad_s: f64::NAN,
             db: db.clone(),
             roles,
             cycle_s: p.ecu.ecu.cycle_s,
@@ -233,8 +236,9 @@ impl EcuNode {
             self.stats.feedback_invalid_steps += 1;
         }
         let rpm = |r| crate::rpm_to_rad_s(read(mon, &roles, r).unwrap_or(0.0));
+        self.speed_read_rad_s = rpm(R::BsgSpeed);
         let inp = EcuInputs {
-            bsg_speed_rad_s: rpm(R::BsgSpeed),
+            bsg_speed_rad_s: self.speed_read_rad_s,
             crank_speed_rad_s: rpm(R::CrankSpeed),
             engine_running: engine_valid
                 && read_code(mon, &roles, R::EngineState) == Some(EngineState::Running.code()),
@@ -484,6 +488,8 @@ impl Node for EcuNode {
             state: o.state,
             saturated: o.saturated,
             feedback_valid: self.feedback_valid,
+            bsg_speed_rad_s: self.speed_read_rad_s,
+            excitation_nm: self.ecu.excitation_nm(),
         }));
         match self.stop {
             Some((exit, _)) => Flow::Stop(exit),

@@ -325,6 +325,8 @@ pub struct SimRun {
     pub trace: Vec<TraceRow>,
     /// Summary figures.
     pub summary: Summary,
+    /// The ECU's rows, as its process writes ecu-trace.csv (DBC link; empty for `direct`).
+    pub ecu_trace: Vec<EcuRow>,
 }
 
 fn ticks(key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
@@ -343,6 +345,8 @@ struct Recorder {
     mech: crate::plant::belt::TwoMass,
     trace_every: u64,
     trace: Vec<TraceRow>,
+    /// The ECU node's own rows (DBC link).
+    ecu_rows: Vec<EcuRow>,
     t_fire: Option<f64>,
     diverged: bool,
 }
@@ -449,6 +453,7 @@ fn run_link(
     rec.diverged = reports[0].exit == runner::LoopExit::Diverged;
     rec.t_fire = pnode.plant.t_fire_s();
     crate::trace::merge_ecu(&mut rec.trace, &ecu_rows);
+    rec.ecu_rows = ecu_rows;
     Ok((reports, wall_s, handle.map(|h| h.take_log())))
 }
 
@@ -509,6 +514,7 @@ pub fn run_with_faults(
         trace_every,
         // Grown as needed beyond a first million rows: the capacity is a hint, not a promise.
         trace: Vec::with_capacity(((n_ticks / trace_every + 1) as usize).min(1 << 20)),
+        ecu_rows: Vec::new(),
         t_fire: None,
         diverged: false,
     };
@@ -657,6 +663,7 @@ pub fn run_with_faults(
         SimRun {
             trace: rec.trace,
             summary,
+            ecu_trace: rec.ecu_rows,
         },
         fault_run,
     ))

@@ -1,0 +1,235 @@
+//! Identifying the belt through the inverter: the ECU's own record of an excitation
+//! (`[ecu.identify]`: what it added to its torque request, what it sent, the BSG speed it read)
+//! → a frequency response ([`frf`]) → the two-mass model fitted to it ([`fit`]) → Ω0 and Ω02
+//! with bounds, and the tunings both designs get from the identified plant, with their
+//! discrete-time check at the real loop.
+//!
+//! The record is the ECU's, so the same analysis serves the offline simulator, the bench over
+//! CAN and a real inverter (its `ecu-trace.csv`): what the loop adds (the ECU's hold, the bus,
+//! the inverter's dead time, report age and filters) is in the measured response, and the fit
+//! carries it as a delay and the inverter's two lags.
+
+pub mod bode;
+pub mod fit;
+pub mod frf;
+
+use serde::Serialize;
+
+use crate::config::Scenario;
+use crate::ecu::params::TuningKind;
+use crate::ecu::tuning::{self, Tuning};
+use crate::ecu::EcuState;
+use crate::trace::EcuRow;
+
+/// Why a record cannot be identified.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentError {
+    /// The scenario has no excitation.
+    #[error("the scenario has no [ecu.identify] table: nothing was excited")]
+    NoExcitation,
+    /// The record has no excitation window.
+    #[error("the record never reached its excitation: {0}")]
+    NoWindow(String),
+    /// The response.
+    #[error(transparent)]
+    Frf(#[from] frf::FrfError),
+    /// The fit.
+    #[error(transparent)]
+    Fit(#[from] fit::FitError),
+    /// A tuning from the identified values.
+    #[error(transparent)]
+    Tuning(#[from] tuning::TuningError),
+}
+
+/// The two tunings a plant gets.
+#[derive(Debug, Clone, Serialize)]
+pub struct Tunings {
+    /// Symmetrical optimum.
+    pub stiff: Tuning,
+    /// Damping optimum with active damping.
+    pub active_damping: Tuning,
+}
+
+/// `identify.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Identification {
+    /// Scenario name.
+    pub scenario: String,
+    /// Identified free belt resonance Ω0 (as in summary.json).
+    pub omega0_rad_s: f64,
+    /// Its 95 % bound (±).
+    pub omega0_rad_s_ci95: f64,
+    /// Identified Ω02, the crank's mode with the BSG held (as in summary.json).
+    pub omega02_rad_s: f64,
+    /// Its 95 % bound.
+    pub omega02_rad_s_ci95: f64,
+    /// Ω01, the BSG's mode with the crank held.
+    pub omega01_rad_s: f64,
+    /// Its 95 % bound.
+    pub omega01_rad_s_ci95: f64,
+    /// Belt stiffness k_L (as `belt.stiffness_n_m`).
+    pub belt_stiffness_n_m: f64,
+    /// Its 95 % bound.
+    pub belt_stiffness_n_m_ci95: f64,
+    /// Belt damping d_L (as `belt.damping_n_s_m`).
+    pub belt_damping_n_s_m: f64,
+    /// Its 95 % bound.
+    pub belt_damping_n_s_m_ci95: f64,
+    /// Damping ratio of the belt mode.
+    pub zeta_belt: f64,
+    /// J_ICE / (J_BSG i²).
+    pub inertia_ratio: f64,
+    /// BSG rotor inertia.
+    pub bsg_inertia_kg_m2: f64,
+    /// Crank inertia.
+    pub engine_inertia_kg_m2: f64,
+    /// The loop's delay as fitted.
+    pub loop_delay_s: f64,
+    /// What the ECU's design assumed: Ω0, Ω02.
+    pub assumed_omega0_rad_s: f64,
+    /// Assumed Ω02.
+    pub assumed_omega02_rad_s: f64,
+    /// Coherence over the band: the lowest and the mean.
+    pub coherence_min: f64,
+    /// Mean coherence.
+    pub coherence_mean: f64,
+    /// The excitation.
+    pub excitation: crate::ecu::excitation::IdentifyConfig,
+    /// From when to when it was analysed (ECU time).
+    pub window_s: [f64; 2],
+    /// The fit (model, bounds, residual).
+    pub fit: fit::Fit,
+    /// The tunings from the identified plant (with their discrete check at the real loop).
+    pub tunings: Tunings,
+    /// The measured response.
+    pub frf: frf::Frf,
+    /// Wall time of the analysis, s.
+    pub analysis_s: f64,
+}
+
+/// The scenario with `[ecu.assumed]` set to what was identified.
+pub fn with_identified(s: &Scenario, id: &fit::TwoMassFit) -> Scenario {
+    let mut s = s.clone();
+    let r2 = s.engine.pulley_radius_m.powi(2);
+    let a = &mut s.ecu.assumed;
+    a.belt_stiffness_n_m = Some(id.k_t_nm_rad / r2);
+    a.belt_damping_n_s_m = Some(id.d_t_nms_rad / r2);
+    a.bsg_inertia_kg_m2 = Some(id.j_bsg_kg_m2);
+    a.engine_inertia_kg_m2 = Some(id.j_ice_kg_m2);
+    s
+}
+
+/// Both tunings of a scenario's ECU.
+pub fn tunings(s: &Scenario) -> Result<Tunings, tuning::TuningError> {
+    let p = s.ecu_params();
+    Ok(Tunings {
+        stiff: tuning::compute(&p, TuningKind::Stiff)?,
+        active_damping: tuning::compute(&p, TuningKind::ActiveDamping)?,
+    })
+}
+
+/// Identifies the belt from the ECU's record of a run of `s`.
+pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentError> {
+    let t0 = std::time::Instant::now();
+    let cfg = s.ecu.identify.clone().ok_or(IdentError::NoExcitation)?;
+    let release = rows
+        .iter()
+        .find(|r| r.state == EcuState::Running)
+        .map(|r| r.t_s)
+        .ok_or_else(|| IdentError::NoWindow("the engine was never released to run".into()))?;
+    let from = release + cfg.settle_s;
+    let to = from + cfg.duration_s;
+    let w: Vec<&EcuRow> = rows
+        .iter()
+        .filter(|r| r.t_s >= from - 1e-9 && r.t_s < to - 1e-9)
+        .collect();
+    if let Some(r) = w
+        .iter()
+        .find(|r| r.state != EcuState::Running || !r.feedback_valid)
+    {
+        return Err(IdentError::NoWindow(format!(
+            "at {:.3} s the ECU was in state {} with feedback {} (the excitation must run at idle)",
+            r.t_s,
+            r.state.name(),
+            if r.feedback_valid { "valid" } else { "lost" }
+        )));
+    }
+    let r: Vec<f64> = w.iter().map(|x| x.excitation_nm).collect();
+    let u: Vec<f64> = w.iter().map(|x| x.torque_request_nm).collect();
+    let y: Vec<f64> = w.iter().map(|x| x.bsg_speed_rad_s).collect();
+    let dt = s.ecu.cycle_s;
+    let seg = (cfg.period_s / dt).round() as usize;
+    let frf = frf::estimate(&r, &u, &y, dt, seg, cfg.f_min_hz, cfg.f_max_hz)?;
+    let p = s.ecu_params();
+    let known = fit::Known {
+        ratio: p.model.ratio,
+        torque_lag_s: p.torque_time_constant_s,
+        speed_filter_s: p.speed_filter_s,
+    };
+    let i2 = p.model.ratio * p.model.ratio;
+    let guess = fit::Guess {
+        j_total_crank_kg_m2: p.model.j_bsg_kg_m2 * i2 + p.model.j_ice_kg_m2,
+        delay_s: s.ecu.loop_delay_s + p.dead_time_s + 0.5 * dt,
+    };
+    let f = fit::fit(&frf, &known, &guess, MIN_COHERENCE)?;
+    let r2 = s.engine.pulley_radius_m.powi(2);
+    let tun = tunings(&with_identified(s, &f.model))?;
+    let (ao01, ao02, ao0) = p.model.resonances_rad_s();
+    let _ = ao01;
+    let band: Vec<f64> = frf.coherence.clone();
+    Ok(Identification {
+        scenario: s.scenario.name.clone(),
+        omega0_rad_s: f.omega0_rad_s.value,
+        omega0_rad_s_ci95: f.omega0_rad_s.ci95,
+        omega02_rad_s: f.omega02_rad_s.value,
+        omega02_rad_s_ci95: f.omega02_rad_s.ci95,
+        omega01_rad_s: f.omega01_rad_s.value,
+        omega01_rad_s_ci95: f.omega01_rad_s.ci95,
+        belt_stiffness_n_m: f.k_t_nm_rad.value / r2,
+        belt_stiffness_n_m_ci95: f.k_t_nm_rad.ci95 / r2,
+        belt_damping_n_s_m: f.d_t_nms_rad.value / r2,
+        belt_damping_n_s_m_ci95: f.d_t_nms_rad.ci95 / r2,
+        zeta_belt: f.zeta_belt,
+        inertia_ratio: f.inertia_ratio.value,
+        bsg_inertia_kg_m2: f.model.j_bsg_kg_m2,
+        engine_inertia_kg_m2: f.model.j_ice_kg_m2,
+        loop_delay_s: f.model.delay_s,
+        assumed_omega0_rad_s: ao0,
+        assumed_omega02_rad_s: ao02,
+        coherence_min: band.iter().copied().fold(1.0, f64::min),
+        coherence_mean: band.iter().sum::<f64>() / band.len().max(1) as f64,
+        excitation: cfg,
+        window_s: [from, to],
+        fit: f,
+        tunings: tun,
+        frf,
+        analysis_s: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// Bins below this coherence are left out of the fit.
+pub const MIN_COHERENCE: f64 = 0.05;
+
+/// The `[ecu.assumed]` override for a scenario to include (`identify --write-tuning`).
+pub fn assumed_toml(id: &Identification, source: &str) -> String {
+    format!(
+        "# Identified by `bsg-hil identify` from {source}: Ω0 = {:.2} ± {:.2} rad/s, Ω02 = {:.2} ± {:.2} rad/s\n\
+         # (95 %), coherence mean {:.2}. Include this file in a scenario to design from it; review it first.\n\
+         [ecu.assumed]\n\
+         belt_stiffness_n_m = {:.1}     # ± {:.1}\n\
+         belt_damping_n_s_m = {:.4}     # ± {:.4}\n\
+         bsg_inertia_kg_m2 = {:.6}\n\
+         engine_inertia_kg_m2 = {:.5}\n",
+        id.omega0_rad_s,
+        id.omega0_rad_s_ci95,
+        id.omega02_rad_s,
+        id.omega02_rad_s_ci95,
+        id.coherence_mean,
+        id.belt_stiffness_n_m,
+        id.belt_stiffness_n_m_ci95,
+        id.belt_damping_n_s_m,
+        id.belt_damping_n_s_m_ci95,
+        id.bsg_inertia_kg_m2,
+        id.engine_inertia_kg_m2,
+    )
+}

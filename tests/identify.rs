@@ -1,0 +1,154 @@
+//! Identifying the belt through the inverter (`bsg-hil identify`), offline: the ECU excites at
+//! idle, the analysis sees only its own record (excitation, request, the BSG speed the
+//! inverter reported, quantised to 0.5 rpm), and the expectations are the plant's true values
+//! (eq. 12), independent of the fit: Ω0 = √(k_T (J_BSG i² + J_ICE) / (J_BSG i² J_ICE)),
+//! Ω02 = √(k_T / J_ICE), d_L, and the tunings computed from the true plant.
+
+use std::path::Path;
+
+use bsg_hil::config::Scenario;
+use bsg_hil::ident;
+
+const K_L: f64 = 47520.0;
+const D_L: f64 = 10.0;
+
+fn scenario(set: &[String]) -> Scenario {
+    Scenario::load(Path::new("config/identify.toml"), set).unwrap()
+}
+
+/// True Ω0, Ω02 of a scenario's plant.
+fn truth(s: &Scenario) -> (f64, f64) {
+    let (_, o02, o0) = bsg_hil::plant::belt::TwoMass::new(&s.plant_params()).resonances_rad_s();
+    (o0, o02)
+}
+
+fn identify(set: &[String]) -> (Scenario, ident::Identification) {
+    let s = scenario(set);
+    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
+    let id = ident::identify(&s, &r.ecu_trace).unwrap();
+    (s, id)
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a / b - 1.0).abs()
+}
+
+#[test]
+fn the_nominal_belt_and_the_tunings_from_it() {
+    let (s, id) = identify(&[]);
+    let (o0, o02) = truth(&s);
+    assert!(
+        rel(id.omega0_rad_s, o0) < 0.03,
+        "Ω0 {} vs {o0}",
+        id.omega0_rad_s
+    );
+    assert!(
+        rel(id.omega02_rad_s, o02) < 0.03,
+        "Ω02 {} vs {o02}",
+        id.omega02_rad_s
+    );
+    assert!(rel(id.belt_stiffness_n_m, K_L) < 0.03);
+    assert!(
+        rel(id.belt_damping_n_s_m, D_L) < 0.2,
+        "d_L {}",
+        id.belt_damping_n_s_m
+    );
+    // Each true value within the stated 95 % bound widened by the model's own error budget
+    // (a bound from coherence alone does not know the fit's model error): 3 bounds.
+    assert!((id.omega0_rad_s - o0).abs() < 3.0 * id.omega0_rad_s_ci95 + 0.005 * o0);
+    // The tunings from the identified plant against those from the true plant.
+    let t = ident::tunings(&s).unwrap();
+    let a = &id.tunings.active_damping;
+    assert!(
+        rel(a.kc_nms_rad, t.active_damping.kc_nms_rad) < 0.05,
+        "{a:?}"
+    );
+    assert!(rel(a.tc_s, t.active_damping.tc_s) < 0.05);
+    assert_eq!(a.discrete_stable, t.active_damping.discrete_stable);
+    assert!(rel(id.tunings.stiff.kc_nms_rad, t.stiff.kc_nms_rad) < 0.05);
+    // The fit explains the data as well as the coherence expects.
+    assert!(id.fit.rms_residual < 1.0, "{}", id.fit.rms_residual);
+}
+
+#[test]
+fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
+    // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
+    // the nominal belt. Measured bounds (README "Identifying the belt"): Ω0 within 1 % and Ω02
+    // within 2 % for the multisine and the PRBS, Ω02 within 4 % for the chirp (its energy
+    // sweeps past the anti-resonance once); the damping within 20 % on the softer belt only.
+    for signal in ["multisine", "chirp", "prbs"] {
+        for f in [0.7, 1.3] {
+            let set = vec![
+                format!("ecu.identify.signal={signal}"),
+                format!("belt.stiffness_n_m={}", K_L * f),
+                format!("belt.damping_n_s_m={}", D_L * (2.0 - f)),
+                format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
+                format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
+            ];
+            let (s, id) = identify(&set);
+            let (o0, o02) = truth(&s);
+            let what = format!(
+                "{signal} k×{f}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
+                id.omega0_rad_s, id.omega02_rad_s
+            );
+            assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
+            let tol = if signal == "chirp" { 0.04 } else { 0.02 };
+            assert!(rel(id.omega02_rad_s, o02) < tol, "{what}");
+            // The design it proposes moves with the truth, away from the assumption.
+            let (a0, a02) = (id.assumed_omega0_rad_s, id.assumed_omega02_rad_s);
+            assert!(
+                (id.omega02_rad_s - o02).abs() < 0.3 * (a02 - o02).abs(),
+                "{what}"
+            );
+            assert!(
+                (id.omega0_rad_s - o0).abs() < 0.1 * (a0 - o0).abs(),
+                "{what}"
+            );
+            if f < 1.0 && signal != "chirp" {
+                assert!(
+                    rel(id.belt_damping_n_s_m, D_L * (2.0 - f)) < 0.2,
+                    "{what}: d_L {}",
+                    id.belt_damping_n_s_m
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_override_it_writes_loads_and_designs_from_the_identified_plant() {
+    let (s, id) = identify(&[]);
+    let dir = std::env::temp_dir().join(format!("bsg-hil-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let over = dir.join("identified.toml");
+    std::fs::write(&over, ident::assumed_toml(&id, "a test")).unwrap();
+    let main = dir.join("with-identified.toml");
+    let base = std::fs::canonicalize("config/engine-start.toml").unwrap();
+    std::fs::write(
+        &main,
+        format!(
+            "include = [{:?}, \"identified.toml\"]\n",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    let t = Scenario::load(&main, &[]).unwrap();
+    let a = &t.ecu.assumed;
+    assert!(rel(a.belt_stiffness_n_m.unwrap(), id.belt_stiffness_n_m) < 1e-3);
+    assert!(rel(a.engine_inertia_kg_m2.unwrap(), id.engine_inertia_kg_m2) < 1e-3);
+    let _ = s;
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_record_without_its_excitation_is_refused() {
+    let s = scenario(&["scenario.duration_s=1.0".into()]);
+    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
+    // The run ends before the excitation's 10 s: too short for one segment.
+    assert!(ident::identify(&s, &r.ecu_trace).is_err());
+    let plain = Scenario::load(Path::new("config/engine-start.toml"), &[]).unwrap();
+    assert!(matches!(
+        ident::identify(&plain, &r.ecu_trace),
+        Err(ident::IdentError::NoExcitation)
+    ));
+}
