@@ -152,3 +152,30 @@ fn a_record_without_its_excitation_is_refused() {
         Err(ident::IdentError::NoExcitation)
     ));
 }
+
+#[test]
+fn with_measurement_noise_and_a_coarser_speed_report() {
+    // 3 rpm of white noise on each 1 ms speed report, quantised to 1 rpm (the bench's default is
+    // 0.25 rpm without noise). The engine's firing is the larger disturbance at idle: the
+    // bounds stay those of the noiseless plant, and the coherence is reported.
+    for signal in ["multisine", "chirp", "prbs"] {
+        let set = vec![
+            format!("ecu.identify.signal={signal}"),
+            "inverter.speed_noise_rpm=3".into(),
+            "inverter.speed_resolution_rpm=1".into(),
+        ];
+        let (s, id) = identify(&set);
+        let (o0, o02) = truth(&s);
+        let what = format!(
+            "{signal}: Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
+            id.omega0_rad_s, id.omega02_rad_s, id.belt_damping_n_s_m
+        );
+        assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
+        assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
+        assert!(rel(id.belt_damping_n_s_m, D_L) < 0.2, "{what}");
+        assert!(
+            id.coherence_mean > 0.7 && id.coherence_min < id.coherence_mean,
+            "{what}"
+        );
+    }
+}

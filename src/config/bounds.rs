@@ -135,6 +135,7 @@ pub const BOUNDS: &[Bound] = &[
         100.0,
         "a speed signal's resolution (tiny ones for linear tests)",
     ),
+    b("inverter.speed_noise_rpm", 0.0, 1000.0, "a speed signal's noise"),
     b(
         "inverter.speed_report_period_s",
         1e-6,

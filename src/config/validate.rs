@@ -108,6 +108,7 @@ impl Scenario {
             "inverter.speed_resolution_rpm",
             self.inverter.speed_resolution_rpm,
         );
+        v.non_neg("inverter.speed_noise_rpm", self.inverter.speed_noise_rpm);
         v.pos(
             "inverter.speed_report_period_s",
             self.inverter.speed_report_period_s,

@@ -33,6 +33,10 @@ pub struct InverterConfig {
     pub max_power_w: f64,
     /// Resolution of the reported BSG speed.
     pub speed_resolution_rpm: f64,
+    /// Measurement noise on the reported speed: the standard deviation of a white Gaussian
+    /// added to each report before quantisation (a resolver's; the same sequence every run).
+    #[serde(default)]
+    pub speed_noise_rpm: f64,
     /// Period at which the inverter samples and reports its speed (sample and hold).
     pub speed_report_period_s: f64,
     /// Dead time from the torque request to the torque loop (0: none).
@@ -85,6 +89,9 @@ pub struct Inverter {
     max_torque_nm: f64,
     max_power_w: f64,
     speed_resolution_rad_s: f64,
+    /// Standard deviation of the speed report's noise, and its generator's state.
+    speed_noise_rad_s: f64,
+    noise_state: u64,
     report_period_s: f64,
     torque_nm: f64,
     reported_speed_rad_s: f64,
@@ -133,6 +140,8 @@ impl Inverter {
             max_torque_nm: c.max_torque_nm,
             max_power_w: c.max_power_w,
             speed_resolution_rad_s: crate::rpm_to_rad_s(c.speed_resolution_rpm),
+            speed_noise_rad_s: crate::rpm_to_rad_s(c.speed_noise_rpm),
+            noise_state: 0x9E37_79B9_7F4A_7C15,
             report_period_s: c.speed_report_period_s,
             torque_nm: 0.0,
             // The plant starts at rest, so the report at t = 0 is 0; the first sample is due
@@ -225,12 +234,29 @@ impl Inverter {
         self.until_report_s -= dt_s;
         if self.until_report_s <= 1e-12 {
             let q = self.speed_resolution_rad_s;
-            self.reported_speed_rad_s = (estimate / q).round() * q;
+            let noisy = estimate + self.speed_noise_rad_s * self.gaussian();
+            self.reported_speed_rad_s = (noisy / q).round() * q;
             self.until_report_s += self.report_period_s;
             if self.until_report_s <= 0.0 {
                 self.until_report_s = self.report_period_s;
             }
         }
+    }
+
+    /// A standard normal draw (xorshift64* and Box-Muller; 0 without noise).
+    fn gaussian(&mut self) -> f64 {
+        if self.speed_noise_rad_s == 0.0 {
+            return 0.0;
+        }
+        let mut u = || {
+            self.noise_state ^= self.noise_state >> 12;
+            self.noise_state ^= self.noise_state << 25;
+            self.noise_state ^= self.noise_state >> 27;
+            let x = self.noise_state.wrapping_mul(0x2545_F491_4F6C_DD1D);
+            ((x >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
     }
 
     /// The last reported (sampled, quantised) BSG speed.
@@ -269,6 +295,7 @@ mod tests {
             max_torque_nm: 75.0,
             max_power_w: 10_000.0,
             speed_resolution_rpm: 0.5,
+            speed_noise_rpm: 0.0,
             speed_report_period_s: 1e-3,
             dead_time_s: 0.0,
             torque_slew_nm_s: None,
