@@ -48,6 +48,13 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
         ))
         .into());
     };
+    if let Some(f) = a.write_tuning.as_ref().filter(|f| f.exists()) {
+        return Err(UsageError(format!(
+            "{}: exists; --write-tuning never overwrites a file (remove it, or name another)",
+            f.display()
+        ))
+        .into());
+    }
     if a.from_run.is_none() && s.bus.link != LinkKind::Dbc {
         return Err(UsageError(format!(
             "{}: key bus.link: identification runs the ECU node over the DBC link (bus.link = \"dbc\")",
@@ -85,8 +92,12 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
     let (rows, source) = match &a.from_run {
         Some(dir) => {
             let f = dir.join("ecu-trace.csv");
-            let (rows, bad) = bsg_hil::trace::read_ecu_csv(&f)
-                .with_context(|| format!("reading {}", f.display()))?;
+            let (rows, bad) = bsg_hil::trace::read_ecu_csv(&f).map_err(|e| {
+                UsageError(format!(
+                    "{}: cannot read the run's ECU record: {e} (--from-run takes the --out directory of bsg-hil bench or bsg-hil ecu)",
+                    f.display()
+                ))
+            })?;
             if bad > 0 {
                 eprintln!(
                     "bsg-hil: identify: {bad} rows of {} did not parse and were skipped",
