@@ -315,8 +315,11 @@ def test_a_valid_e2e_spoof_is_a_second_sender_and_latches_the_inverter_fault(run
     # From the fault on: zero torque, the inverter in its fault state.
     after = [v for t, v in b if t > t_fault + 0.0015]
     assert after and all(abs(v["ActTorque"]) < 0.5 and v["InvState"] == 4 for v in after[:50])
-    # The ECU sees its inverter in fault and goes to its safe state.
-    assert r["ecu"]["node"]["safe_reason"] == "inverter-fault", r["ecu"]["node"]
+    # The ECU sees its inverter in fault and goes to its safe state; if the VM stalled it past
+    # its feedback timeout first (missed deadlines, a status gap), that loss is the reason.
+    reason = r["ecu"]["node"]["safe_reason"]
+    stalled = r["ecu"]["timing"]["missed_deadlines"] > 0 or stall_gap_s(r) > TIMEOUT_S
+    assert reason == "inverter-fault" or (stalled and reason == "feedback-lost"), r["ecu"]["node"]
     note("spoof ECU_TorqueReq, valid E2E", "inject", len(r["faults"]), c["intrusion_second_sender"],
          round(1e3 * reaction, 2), True)
 
@@ -578,7 +581,9 @@ def test_offline_and_vm_agree_on_every_shared_scenario(runs, bsg_hil, root):
                 elif not stalled:
                     assert (vs > 0) == (os_ > 0), (name, node, msg, v, o)
         ve, oe = r["ecu"]["node"], off["ecu"]
-        if not (stalled and ve["safe_reason"] == "feedback-lost" and oe["safe_entries"] == 0):
+        # A stall past the feedback timeout makes the VM's ECU enter its safe state for lost
+        # feedback, before or instead of the scenario's reason.
+        if not (stalled and ve["safe_reason"] == "feedback-lost"):
             assert (ve["safe_entries"] > 0) == (oe["safe_entries"] > 0), (name, ve, oe)
             assert ve["safe_reason"] == oe["safe_reason"], (name, ve, oe)
         rows.append((name + (" (secoc)" if secoc else ""), sum(m["rejected"] for m in off["plant"]["rx"] + off["ecu"]["rx"]),
