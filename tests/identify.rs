@@ -1,6 +1,6 @@
 //! Identifying the belt through the inverter (`bsg-hil identify`), offline: the ECU excites at
 //! idle, the analysis sees only its own record (excitation, request, the BSG speed the
-//! inverter reported, quantised to 0.5 rpm), and the expectations are the plant's true values
+//! inverter reported, quantised to 0.25 rpm), and the expectations are the plant's true values
 //! (eq. 12), independent of the fit: Ω0 = √(k_T (J_BSG i² + J_ICE) / (J_BSG i² J_ICE)),
 //! Ω02 = √(k_T / J_ICE), d_L, and the tunings computed from the true plant.
 
@@ -53,9 +53,10 @@ fn the_nominal_belt_and_the_tunings_from_it() {
         "d_L {}",
         id.belt_damping_n_s_m
     );
-    // Each true value within the stated 95 % bound widened by the model's own error budget
-    // (a bound from coherence alone does not know the fit's model error): 3 bounds.
+    // Ω0 and Ω02 within three of their stated 95 % bounds plus 0.5 % (a bound from coherence
+    // alone does not know the fit's model error).
     assert!((id.omega0_rad_s - o0).abs() < 3.0 * id.omega0_rad_s_ci95 + 0.005 * o0);
+    assert!((id.omega02_rad_s - o02).abs() < 3.0 * id.omega02_rad_s_ci95 + 0.005 * o02);
     // The tunings from the identified plant against those from the true plant.
     let t = ident::tunings(&s).unwrap();
     let a = &id.tunings.active_damping;
@@ -75,7 +76,7 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
     // the nominal belt. Measured bounds (README "Identifying the belt"): Ω0 within 1 % and Ω02
     // within 2 % for the multisine and the PRBS, Ω02 within 4 % for the chirp (its energy
-    // sweeps past the anti-resonance once); the damping within 20 % on the softer belt only.
+    // sweeps past the anti-resonance once); the damping within 20 % on the softer belt only (not the chirp).
     for signal in ["multisine", "chirp", "prbs"] {
         for f in [0.7, 1.3] {
             let set = vec![
@@ -145,7 +146,12 @@ fn a_record_without_its_excitation_is_refused() {
     let s = scenario(&["scenario.duration_s=1.0".into()]);
     let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
     // The run ends before the excitation's 10 s: too short for one segment.
-    assert!(ident::identify(&s, &r.ecu_trace).is_err());
+    assert!(matches!(
+        ident::identify(&s, &r.ecu_trace),
+        Err(ident::IdentError::Frf(
+            ident::frf::FrfError::TooShort { .. }
+        ))
+    ));
     let plain = Scenario::load(Path::new("config/engine-start.toml"), &[]).unwrap();
     assert!(matches!(
         ident::identify(&plain, &r.ecu_trace),
