@@ -56,6 +56,26 @@ fn accounted(s: &Scenario, db: &Database, sc: &FaultScenario, r: &SimRun, fr: &F
     assert!(a.ok(), "{}: {:?}", sc.file.display(), a.problems());
 }
 
+/// Turns the first rejected frame of `v` into an accepted one; its index.
+fn accept_first_rejection(v: &mut [Logged]) -> usize {
+    let bad = v
+        .iter()
+        .position(|l| {
+            matches!(
+                l,
+                Logged::Frame {
+                    verdict: Verdict::Rejected(_),
+                    ..
+                }
+            )
+        })
+        .unwrap();
+    if let Logged::Frame { verdict, .. } = &mut v[bad] {
+        *verdict = Verdict::Accepted;
+    }
+    bad
+}
+
 #[test]
 fn the_shipped_scenarios_detect_what_the_vm_campaign_asserts() {
     // Counter arithmetic (max_delta_counter = 1): a lost or untrusted frame leaves a gap, the
@@ -183,23 +203,14 @@ fn a_silent_loss_is_unexplained_and_an_accepted_bad_frame_is_missed() {
     // The checksum-broken frame reported accepted: a miss.
     let (s, db, sc, r, mut fr) = run("bad-crc", &[]);
     accounted(&s, &db, &sc, &r, &fr);
-    let bad = fr.verdicts[1]
-        .iter()
-        .position(|l| {
-            matches!(
-                l,
-                Logged::Frame {
-                    verdict: Verdict::Rejected(_),
-                    ..
-                }
-            )
-        })
-        .unwrap();
-    if let Logged::Frame { verdict, .. } = &mut fr.verdicts[1][bad] {
-        *verdict = Verdict::Accepted;
-    }
+    let bad = accept_first_rejection(&mut fr.verdicts[1]);
     let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
     assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
+
+    // A verdict lost from the tap: the pairing itself fails.
+    fr.verdicts[1].remove(bad);
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert!(a.tap_mismatch.is_some());
 
     // A genuine frame's checksum error while a delay disturbs the message: a delay changes
     // no byte, so it cannot explain it.
@@ -231,28 +242,9 @@ fn a_silent_loss_is_unexplained_and_an_accepted_bad_frame_is_missed() {
     let (r2, fr2) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc2)).unwrap();
     let mut fr2 = fr2.unwrap();
     accounted(&s, &db, &sc2, &r2, &fr2);
-    let bad = fr2.verdicts[1]
-        .iter()
-        .position(|l| {
-            matches!(
-                l,
-                Logged::Frame {
-                    verdict: Verdict::Rejected(_),
-                    ..
-                }
-            )
-        })
-        .unwrap();
-    if let Logged::Frame { verdict, .. } = &mut fr2.verdicts[1][bad] {
-        *verdict = Verdict::Accepted;
-    }
+    accept_first_rejection(&mut fr2.verdicts[1]);
     let a = account(&db, &sc2, &fr2.log, &fr2.verdicts, 0.8, 2);
     assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
-
-    // A verdict lost from the tap: the pairing itself fails.
-    fr.verdicts[1].remove(bad);
-    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
-    assert!(a.tap_mismatch.is_some());
 }
 
 #[test]

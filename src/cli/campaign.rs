@@ -146,22 +146,26 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Loads `--faults FILE` against the scenario's DBC (exit 2 on any error in it).
-pub fn load_faults(s: &Scenario, file: &Path) -> anyhow::Result<FaultScenario> {
+/// Loads `--faults FILE` against the scenario's DBC (exit 2 on any error in it); returns the
+/// DBC too, for the account and the log.
+pub fn load_faults(
+    s: &Scenario,
+    file: &Path,
+) -> anyhow::Result<(bsg_hil::dbc::Database, FaultScenario)> {
     let db = s.load_dbc()?;
-    FaultScenario::load(file, &db).map_err(|e| UsageError(e.to_string()).into())
+    let sc = FaultScenario::load(file, &db).map_err(|e| UsageError(e.to_string()))?;
+    Ok((db, sc))
 }
 
 /// Writes a run's fault log as JSON lines (one per fault event) and its account; prints a line.
 pub fn write_fault_run(
     dir: &Path,
-    s: &Scenario,
+    db: &bsg_hil::dbc::Database,
     sc: &FaultScenario,
     log: &HubLog,
     acc: &Account,
 ) -> anyhow::Result<()> {
     use std::io::Write;
-    let db = s.load_dbc()?;
     let path = dir.join("faults.jsonl");
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,

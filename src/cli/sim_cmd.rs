@@ -86,12 +86,12 @@ fn run_sim(
     s: &Scenario,
     kinds: &[TuningKind],
     out: &Path,
-    faults: Option<&bsg_hil::faults::FaultScenario>,
+    faults: Option<&(bsg_hil::dbc::Database, bsg_hil::faults::FaultScenario)>,
 ) -> anyhow::Result<()> {
     let ratio = s.ratio();
     let mut runs = Vec::new();
     for &k in kinds {
-        let (r, fr) = sim::run_with_faults(s, k, faults)?;
+        let (r, fr) = sim::run_with_faults(s, k, faults.map(|f| &f.1))?;
         let dir = if kinds.len() > 1 {
             out.join(k.as_str())
         } else {
@@ -100,17 +100,16 @@ fn run_sim(
         sim::output::write_run(&dir, &r, ratio)
             .with_context(|| format!("writing results to {}", dir.display()))?;
         print_summary(&r.summary, &dir)?;
-        if let (Some(sc), Some(fr)) = (faults, &fr) {
-            let db = s.load_dbc()?;
+        if let (Some((db, sc)), Some(fr)) = (faults, &fr) {
             let acc = bsg_hil::faults::account::account(
-                &db,
+                db,
                 sc,
                 &fr.log,
                 &fr.verdicts,
                 r.summary.simulated_s,
                 s.bus.monitor.sync_frames,
             );
-            crate::cli::campaign::write_fault_run(&dir, s, sc, &fr.log, &acc)?;
+            crate::cli::campaign::write_fault_run(&dir, db, sc, &fr.log, &acc)?;
             if let Some(f) = &fr.log.failure {
                 // As the gateway: a fault that could not happen voids the run.
                 anyhow::bail!("the fault scenario could not run as written, the run is void: {f}");

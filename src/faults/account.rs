@@ -128,16 +128,6 @@ pub fn account(
             .collect(),
         ..Default::default()
     };
-    let last_flood = |upto: usize| -> Option<usize> {
-        (0..upto.min(sc.faults.len()))
-            .rev()
-            .find(|&i| matches!(sc.faults[i].kind, Kind::Flood { .. }))
-            .or_else(|| {
-                sc.faults
-                    .iter()
-                    .position(|f| matches!(f.kind, Kind::Flood { .. }))
-            })
-    };
     // The last event time of each fault per (side, message), for timeouts and the end of run.
     let mut last_event: Vec<Vec<Vec<f64>>> =
         vec![vec![vec![f64::NEG_INFINITY; nm]; 2]; sc.faults.len()];
@@ -245,16 +235,12 @@ pub fn account(
                     what,
                 } if to == side => {
                     judge_timeouts(t_s - 1e-9, &disturbed, &recent, &mut acc);
-                    let fault = match fault {
-                        Some(f) => f,
-                        None => match last_flood(sc.faults.len()) {
-                            Some(f) => {
-                                acc.faults[f].lost += 1;
-                                f
-                            }
-                            None => continue,
-                        },
-                    };
+                    // A full queue without a flood behind it (the hub names the cause) is
+                    // no fault's: what follows from it stays unexplained.
+                    let Some(fault) = fault else { continue };
+                    if what == "queue_full" {
+                        acc.faults[fault].lost += 1;
+                    }
                     if what == "replay_capture" {
                         continue;
                     }

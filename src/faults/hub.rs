@@ -47,6 +47,19 @@ pub struct Tag {
     pub changed: bool,
 }
 
+impl Tag {
+    /// A frame injector `fault` made at `sent_ns`.
+    fn injected(fault: usize, must_reject: bool, sent_ns: i64) -> Tag {
+        Tag {
+            fault: Some(fault),
+            faults: bit(fault),
+            must_reject,
+            sent_ns,
+            changed: true,
+        }
+    }
+}
+
 /// A frame the receiver must reject on its content alone: length, checksum, a value out of
 /// range.
 fn content_bad(m: &crate::dbc::MessageDef, frame: &Frame) -> bool {
@@ -596,8 +609,8 @@ impl State {
         out.into_iter().map(|e| (e.0, e.1, e.2)).collect()
     }
 
-    /// Applies a changing kind to `frame`; true if its bytes changed.
-    fn change(&mut self, i: usize, kind: &Kind, mi: usize, frame: &mut Frame) -> bool {
+    /// Applies a changing kind to `frame`.
+    fn change(&mut self, i: usize, kind: &Kind, mi: usize, frame: &mut Frame) {
         let before = *frame;
         let m = &self.db.messages[mi];
         let n = usize::from(frame.len);
@@ -628,7 +641,7 @@ impl State {
                 }
             }
             Kind::CounterFreeze | Kind::CounterJump { .. } if n >= m.size => {
-                let Some(ci) = m.counter else { return false };
+                let Some(ci) = m.counter else { return };
                 let s = &m.signals[ci];
                 let c = codec::extract_raw(s, frame.payload(), m.size);
                 let modulus = u64::from(e2e::counter_modulus(m));
@@ -661,7 +674,6 @@ impl State {
             }
             _ => {}
         }
-        frame.len != before.len || frame.payload() != before.payload()
     }
 
     fn run_job(&mut self, t: i64, (i, k): Job) {
@@ -720,15 +732,11 @@ impl State {
                     }
                 }
                 // Without the key, an authenticated message's forgery never verifies.
-                let tag = Tag {
-                    fault: Some(i),
-                    faults: bit(i),
-                    must_reject: mode == InjectE2e::BadCrc
-                        || m.secoc.is_some()
-                        || content_bad(m, &fr),
-                    sent_ns: t,
-                    changed: true,
-                };
+                let tag = Tag::injected(
+                    i,
+                    mode == InjectE2e::BadCrc || m.secoc.is_some() || content_bad(m, &fr),
+                    t,
+                );
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "inject", to, Some(mi));
                 if k + 1 < f.count.unwrap_or(1) {
@@ -744,13 +752,7 @@ impl State {
                     ));
                     return;
                 };
-                let tag = Tag {
-                    fault: Some(i),
-                    faults: bit(i),
-                    must_reject: self.db.messages[mi].secoc.is_some(),
-                    sent_ns: t,
-                    changed: true,
-                };
+                let tag = Tag::injected(i, self.db.messages[mi].secoc.is_some(), t);
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "replay", to, Some(mi));
                 if k + 1 < f.count.unwrap_or(1) {
@@ -769,13 +771,11 @@ impl State {
                 self.rng[i].fill_bytes(&mut data);
                 let fr = Frame::new(id, false, &data[..len]);
                 let mi = self.db.by_id(id, false).map(|m| m.0);
-                let tag = Tag {
-                    fault: Some(i),
-                    faults: bit(i),
-                    must_reject: mi.is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
-                    sent_ns: t,
-                    changed: true,
-                };
+                let tag = Tag::injected(
+                    i,
+                    mi.is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
+                    t,
+                );
                 self.emit(t, to, fr, tag, tester);
                 self.event(t, Some(i), "random", to, mi);
                 let next = t_s + 1.0 / rate_hz;
@@ -819,14 +819,11 @@ impl State {
                         seq: self.seq,
                         item: (
                             fr,
-                            Tag {
-                                fault: Some(i),
-                                faults: bit(i),
-                                must_reject: mi
-                                    .is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
-                                sent_ns: t,
-                                changed: true,
-                            },
+                            Tag::injected(
+                                i,
+                                mi.is_none_or(|m| content_bad(&self.db.messages[m], &fr)),
+                                t,
+                            ),
                         ),
                     }));
                     let bits = f64::from(super::wire::frame_bits(dlc, false));
