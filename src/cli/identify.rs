@@ -89,6 +89,8 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
         )?;
         return Ok(());
     }
+    // Offline: why the ECU stopped early, if it did.
+    let mut disarmed: Option<String> = None;
     let (rows, source) = match &a.from_run {
         Some(dir) => {
             let f = dir.join("ecu-trace.csv");
@@ -115,13 +117,26 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
         }
         None => {
             let r = bsg_hil::sim::run(&s, s.ecu.tuning)?;
+            disarmed = r
+                .summary
+                .bus
+                .as_ref()
+                .and_then(|b| b.ecu.disarm_reason.clone());
             (
                 r.ecu_trace,
                 format!("an offline run of {}", a.scenario.display()),
             )
         }
     };
-    let id = ident::identify(&s, &rows)?;
+    let id = ident::identify(&s, &rows).map_err(|e| match &disarmed {
+        // The ECU's envelope (envelope.max_torque_time_s, ...) ended the record early: the
+        // likely cause, said.
+        Some(why) => anyhow::anyhow!(
+            "{e}; the ECU disarmed ({why}) at {:.3} s: its envelope bounds the excitation (config/README.md, [envelope])",
+            rows.last().map_or(0.0, |r| r.t_s)
+        ),
+        None => e.into(),
+    })?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     bsg_hil::sim::output::write_json(&a.out.join("identify.json"), &id)
         .with_context(|| format!("writing {}", a.out.display()))?;

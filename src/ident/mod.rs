@@ -139,6 +139,12 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         .ok_or_else(|| IdentError::NoWindow("the engine was never released to run".into()))?;
     let from = release + cfg.settle_s;
     let to = from + cfg.duration_s;
+    let end = rows.last().map_or(0.0, |r| r.t_s);
+    if end < to - 2.0 * s.ecu.cycle_s {
+        return Err(IdentError::NoWindow(format!(
+            "the record ends at {end:.3} s, before the excitation's end at {to:.3} s (release {release:.3} s + settle_s + duration_s): raise scenario.duration_s"
+        )));
+    }
     let w: Vec<&EcuRow> = rows
         .iter()
         .filter(|r| r.t_s >= from - 1e-9 && r.t_s < to - 1e-9)
