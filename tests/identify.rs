@@ -145,12 +145,10 @@ fn the_override_it_writes_loads_and_designs_from_the_identified_plant() {
 fn a_record_without_its_excitation_is_refused() {
     let s = scenario(&["scenario.duration_s=1.0".into()]);
     let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
-    // The run ends before the excitation's 10 s: too short for one segment.
+    // The run ends before the excitation's 10 s: refused, saying where it ends.
     assert!(matches!(
         ident::identify(&s, &r.ecu_trace),
-        Err(ident::IdentError::Frf(
-            ident::frf::FrfError::TooShort { .. }
-        ))
+        Err(ident::IdentError::NoWindow(m)) if m.contains("before the excitation's end")
     ));
     let plain = Scenario::load(Path::new("config/engine-start.toml"), &[]).unwrap();
     assert!(matches!(
