@@ -30,6 +30,7 @@ pub mod node;
 pub mod plant;
 pub mod rt;
 pub mod sim;
+pub mod sweep;
 pub mod trace;
 pub mod validate;
 

@@ -283,11 +283,37 @@ fn a_small_random_campaign_accounts_for_every_rejection() {
             count: 120,
             max_faults: 2,
             jobs: 2,
+            shard: bsg_hil::sweep::grid::Shard::ALL,
         },
         &|_| {},
     );
     assert_eq!(r.scenarios, 120);
     assert!(r.disagreements.is_empty(), "{:?}", r.disagreements);
+    // Sharded as a sweep is: the shards run every scenario once, so their figures add up to
+    // the whole campaign's.
+    let part = |index| {
+        campaign::campaign(
+            &s,
+            s.ecu.tuning,
+            &db,
+            &targets,
+            campaign::CampaignSpec {
+                seed: 5,
+                count: 120,
+                max_faults: 2,
+                jobs: 2,
+                shard: bsg_hil::sweep::grid::Shard { index, count: 3 },
+            },
+            &|_| {},
+        )
+    };
+    let shards = [part(1), part(2), part(3)];
+    assert_eq!(shards.iter().map(|x| x.scenarios).sum::<u64>(), 120);
+    assert_eq!(shards.iter().map(|x| x.events).sum::<u64>(), r.events);
+    assert_eq!(
+        shards.iter().map(|x| x.rejections).sum::<u64>(),
+        r.rejections
+    );
     assert!(r.rejections > 500 && r.explained == r.rejections, "{r:?}");
     // Every kind drawn.
     assert_eq!(

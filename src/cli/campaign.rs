@@ -34,6 +34,10 @@ pub struct CampaignArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// Run only shard i of n (1-based): the scenarios k with k mod n = i − 1, as `sweep
+    /// --shard` splits a grid (a CI matrix or a Slurm array runs one shard per job).
+    #[arg(long, value_name = "i/n")]
+    pub shard: Option<String>,
     /// Override a config key by its dotted name (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -82,6 +86,10 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     let scenario = a.scenario.display().to_string();
+    let shard = match &a.shard {
+        Some(x) => bsg_hil::sweep::grid::Shard::parse(x).map_err(|e| UsageError(e.to_string()))?,
+        None => bsg_hil::sweep::grid::Shard::ALL,
+    };
     let r = campaign::campaign(
         &s,
         kind,
@@ -92,6 +100,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
             count: a.count,
             max_faults: a.max_faults,
             jobs,
+            shard,
         },
         &|o: &Outcome| {
             save(o);
@@ -107,9 +116,10 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
     bsg_hil::sim::output::write_json(&a.out.join("campaign.json"), &r)
         .with_context(|| format!("writing {}", a.out.display()))?;
     out!(
-        "campaign {} seed {}: {} scenarios in {:.1} s on {} threads ({:.0} per s): {} fault events; {} rejections, unknown IDs and timeouts, {} explained by a fault, {} unexplained; {} disagreements",
+        "campaign {} seed {} shard {}: {} scenarios in {:.1} s on {} threads ({:.0} per s): {} fault events; {} rejections, unknown IDs and timeouts, {} explained by a fault, {} unexplained; {} disagreements",
         s.scenario.name,
         a.seed,
+        r.shard,
         r.scenarios,
         r.wall_s,
         r.jobs,

@@ -23,6 +23,7 @@ pub mod plot_drive;
 pub mod proc;
 pub mod rt_probe;
 pub mod sim_cmd;
+pub mod sweep;
 pub mod tuning;
 
 /// Bad input that is the user's to fix (exit code 2).
@@ -72,6 +73,10 @@ enum Cmd {
     /// A random fault campaign offline: thousands of fault scenarios (kind, message, time,
     /// duration from a seed) through the offline gateway, every rejection accounted for.
     Campaign(campaign::CampaignArgs),
+    /// A scenario over a grid of --set keys (lists, ranges, zipped or crossed), in parallel and
+    /// shardable across machines (--shard i/n): one results.csv and results.json; `sweep merge`
+    /// joins shards, `sweep plot` draws a summary key against parameters.
+    Sweep(sweep::SweepArgs),
     /// Identify the belt's resonances through the inverter (an excitation at idle,
     /// `[ecu.identify]`): Ω0 and Ω02 with bounds, a Bode plot with the fit, the tunings both
     /// designs get from them; offline, or from a bench run's record (--from-run).
@@ -203,6 +208,7 @@ fn run(cmd: Cmd, log: LogFormat) -> anyhow::Result<()> {
     match cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
         Cmd::Campaign(a) => campaign::run(a),
+        Cmd::Sweep(a) => sweep::run(a),
         Cmd::Identify(a) => identify::run(a),
         Cmd::Bench(a) => bench::bench(a, log),
         Cmd::Plant(a) => proc::plant(a),

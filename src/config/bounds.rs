@@ -136,6 +136,7 @@ pub const BOUNDS: &[Bound] = &[
         "a speed signal's resolution (tiny ones for linear tests)",
     ),
     b("inverter.speed_noise_rpm", 0.0, 1000.0, "a speed signal's noise"),
+    b("inverter.speed_noise_seed", 0.0, 9_007_199_254_740_992.0, "a generator's seed, exact in a float"),
     b(
         "inverter.speed_report_period_s",
         1e-6,

@@ -389,6 +389,8 @@ pub fn targets(s: &Scenario, kind: TuningKind, db: &Database) -> Result<Targets,
 /// A campaign's figures.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct CampaignReport {
+    /// The shard run (`1/1`: all).
+    pub shard: String,
     /// Scenarios run.
     pub scenarios: u64,
     /// Fault events applied.
@@ -421,6 +423,9 @@ pub struct CampaignSpec {
     pub max_faults: usize,
     /// Worker threads.
     pub jobs: usize,
+    /// The part of the campaign to run (scenario k is in shard i/n when k mod n = i − 1), as a
+    /// sweep shards its grid.
+    pub shard: crate::sweep::grid::Shard,
 }
 
 /// Runs the scenarios of `spec`; calls `each` for every disagreement.
@@ -437,17 +442,21 @@ pub fn campaign(
         count,
         max_faults,
         jobs,
+        shard,
     } = spec;
     let next = AtomicUsize::new(0);
     let report = Mutex::new(CampaignReport {
         jobs,
+        shard: shard.to_string(),
         ..Default::default()
     });
     let t0 = Instant::now();
     std::thread::scope(|sc| {
         for _ in 0..jobs.max(1) {
             sc.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::Relaxed) as u64;
+                let j = next.fetch_add(1, Ordering::Relaxed) as u64;
+                let k =
+                    (shard.index as u64 - 1).saturating_add(j.saturating_mul(shard.count as u64));
                 if k >= count {
                     break;
                 }

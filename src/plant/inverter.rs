@@ -37,6 +37,10 @@ pub struct InverterConfig {
     /// added to each report before quantisation (a resolver's; the same sequence every run).
     #[serde(default)]
     pub speed_noise_rpm: f64,
+    /// Seed of the speed noise's generator: runs with the same seed see the same noise (a sweep
+    /// varies it for repeated noisy runs).
+    #[serde(default)]
+    pub speed_noise_seed: u64,
     /// Period at which the inverter samples and reports its speed (sample and hold).
     pub speed_report_period_s: f64,
     /// Dead time from the torque request to the torque loop (0: none).
@@ -141,7 +145,10 @@ impl Inverter {
             max_power_w: c.max_power_w,
             speed_resolution_rad_s: crate::rpm_to_rad_s(c.speed_resolution_rpm),
             speed_noise_rad_s: crate::rpm_to_rad_s(c.speed_noise_rpm),
-            noise_state: 0x9E37_79B9_7F4A_7C15,
+            // Seed 0 (the default) is the generator's original state; xorshift needs non-zero.
+            noise_state: (0x9E37_79B9_7F4A_7C15
+                ^ c.speed_noise_seed.wrapping_mul(0xD6E8_FEB8_6659_FD93))
+            .max(1),
             report_period_s: c.speed_report_period_s,
             torque_nm: 0.0,
             // The plant starts at rest, so the report at t = 0 is 0; the first sample is due
@@ -296,6 +303,7 @@ mod tests {
             max_power_w: 10_000.0,
             speed_resolution_rpm: 0.5,
             speed_noise_rpm: 0.0,
+            speed_noise_seed: 0,
             speed_report_period_s: 1e-3,
             dead_time_s: 0.0,
             torque_slew_nm_s: None,
