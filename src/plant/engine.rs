@@ -187,18 +187,26 @@ impl Engine {
             full_load: c.full_load.clone().unwrap_or_default(),
             demand_nm: 0.0,
         };
+        // Both tables have period π (four cylinders, firing TDCs π apart, each closed for 2π of
+        // the 4π cycle), so one period is computed and repeated.
         let step = 4.0 * PI / GAS_TABLE_POINTS as f64;
-        e.shape_table = (0..=GAS_TABLE_POINTS)
-            .map(|k| (PI / 2.0) * (k as f64 * step).sin().abs())
+        const PERIOD: usize = GAS_TABLE_POINTS / 4;
+        let shape: Vec<f64> = (0..=PERIOD)
+            .map(|j| (PI / 2.0) * (j as f64 * step).sin().abs())
             .collect();
-        // Tabulate once: the exact expression costs four powf per evaluation, and the
-        // integrator evaluates it four times per substep.
+        e.shape_table = (0..=GAS_TABLE_POINTS).map(|k| shape[k % PERIOD]).collect();
         if !c.gas_torque {
             return e;
         }
-        let table = (0..=GAS_TABLE_POINTS)
-            .map(|k| e.gas_torque_exact_nm(k as f64 * step))
+        // Over [0, π] two cylinders are closed: the one after its TDC (φ = θ) and the one
+        // before its next (φ = θ − π); one cylinder's torque is odd in φ (the volume is even,
+        // dx/dθ odd), so the sum is c(θ) − c(π − θ): 3601 evaluations of the exact expression
+        // (a powf and a square root each) instead of 4 × 14 401.
+        let one: Vec<f64> = (0..=PERIOD)
+            .map(|j| e.cylinder_torque_nm(j as f64 * step))
             .collect();
+        let period: Vec<f64> = (0..PERIOD).map(|j| one[j] - one[PERIOD - j]).collect();
+        let table = (0..=GAS_TABLE_POINTS).map(|k| period[k % PERIOD]).collect();
         e.gas_table_nm = table;
         e
     }
@@ -329,13 +337,17 @@ impl Engine {
             if phi.abs() > PI {
                 continue;
             }
-            let (x, dx) = self.kinematics(phi);
-            let v = self.clearance_volume_m3 + self.piston_area_m2 * x;
-            let p =
-                self.intake_pressure_pa * (self.bdc_volume_m3 / v).powf(self.polytropic_exponent);
-            total += (p - self.ambient_pressure_pa) * self.piston_area_m2 * dx;
+            total += self.cylinder_torque_nm(phi);
         }
         total
+    }
+
+    /// One cylinder's gas torque at cylinder angle φ ∈ [−π, π] from its TDC (closed).
+    fn cylinder_torque_nm(&self, phi: f64) -> f64 {
+        let (x, dx) = self.kinematics(phi);
+        let v = self.clearance_volume_m3 + self.piston_area_m2 * x;
+        let p = self.intake_pressure_pa * (self.bdc_volume_m3 / v).powf(self.polytropic_exponent);
+        (p - self.ambient_pressure_pa) * self.piston_area_m2 * dx
     }
 
     /// Combustion torque at crank angle θ for the current mean indicated torque.

@@ -21,7 +21,14 @@ pub fn gain(f: f64, f_lo: f64, f_hi: f64) -> f64 {
     let edge = |f: f64, corner: f64, rising: bool| {
         let (a, b) = (corner * (1.0 - EDGE), corner * (1.0 + EDGE));
         let x = ((f - a) / (b - a)).clamp(0.0, 1.0);
-        let up = 0.5 - 0.5 * (std::f64::consts::PI * x).cos();
+        // Flat outside the edge (no cosine for the thousands of bins there).
+        let up = if x == 0.0 {
+            0.0
+        } else if x == 1.0 {
+            1.0
+        } else {
+            0.5 - 0.5 * (std::f64::consts::PI * x).cos()
+        };
         if rising {
             up
         } else {
@@ -39,9 +46,22 @@ pub fn gain(f: f64, f_lo: f64, f_hi: f64) -> f64 {
 
 /// `x`, sampled every `dt_s`, filtered to the band `[f_lo, f_hi]` Hz, zero phase.
 pub fn band_pass(x: &[f64], dt_s: f64, f_lo: f64, f_hi: f64) -> Vec<f64> {
+    band_pass_many(&mut FftPlanner::new(), x, dt_s, &[(f_lo, f_hi)])
+        .pop()
+        .unwrap_or_default()
+}
+
+/// `x` filtered to each of `bands`, zero phase: one forward transform for all of them, and the
+/// planner's plans (by length) shared with the caller's other signals.
+pub fn band_pass_many(
+    planner: &mut FftPlanner<f64>,
+    x: &[f64],
+    dt_s: f64,
+    bands: &[(f64, f64)],
+) -> Vec<Vec<f64>> {
     let n = x.len();
     if n < 2 || dt_s.is_nan() || dt_s <= 0.0 {
-        return vec![0.0; n];
+        return bands.iter().map(|_| vec![0.0; n]).collect();
     }
     // Odd reflection at both ends: x(−k) = 2 x(0) − x(k), x(n−1+k) = 2 x(n−1) − x(n−1−k).
     let (first, last) = (x[0], x[n - 1]);
@@ -54,18 +74,24 @@ pub fn band_pass(x: &[f64], dt_s: f64, f_lo: f64, f_hi: f64) -> Vec<f64> {
             .map(|k| Complex::new(2.0 * last - x[k], 0.0)),
     );
     let m = ext.len();
-    let mut planner = FftPlanner::<f64>::new();
     planner.plan_fft_forward(m).process(&mut ext);
+    let inverse = planner.plan_fft_inverse(m);
     let df = 1.0 / (m as f64 * dt_s);
-    for (k, c) in ext.iter_mut().enumerate() {
-        // Bin k and bin m − k are the same frequency, ±.
-        let f = df * k.min(m - k) as f64;
-        *c *= gain(f, f_lo, f_hi);
-    }
-    planner.plan_fft_inverse(m).process(&mut ext);
-    ext[n - 1..2 * n - 1]
+    let mut work = vec![Complex::new(0.0, 0.0); m];
+    bands
         .iter()
-        .map(|c| c.re / m as f64)
+        .map(|&(f_lo, f_hi)| {
+            for (k, (w, c)) in work.iter_mut().zip(&ext).enumerate() {
+                // Bin k and bin m − k are the same frequency, ±.
+                let f = df * k.min(m - k) as f64;
+                *w = *c * gain(f, f_lo, f_hi);
+            }
+            inverse.process(&mut work);
+            work[n - 1..2 * n - 1]
+                .iter()
+                .map(|c| c.re / m as f64)
+                .collect()
+        })
         .collect()
 }
 

@@ -77,11 +77,24 @@ pub fn summarize(
     let (f0, f02) = (o0 / (2.0 * PI), o02 / (2.0 * PI));
     let b0 = [0.8 * f0, 1.2 * f0];
     let b02 = [0.8 * f02, 1.2 * f02];
-    let belt_bp = band::band_pass(&belt, dt, BELT_BAND_HZ[0], BELT_BAND_HZ[1]);
-    let belt_0 = band::band_pass(&belt, dt, b0[0], b0[1]);
-    let belt_02 = band::band_pass(&belt, dt, b02[0], b02[1]);
-    let bsg_hf = band::band_pass(&bsg, dt, BELT_BAND_HZ[1], f64::INFINITY);
-    let bsg_bp = band::band_pass(&bsg, dt, BELT_BAND_HZ[0], BELT_BAND_HZ[1]);
+    let mut planner = rustfft::FftPlanner::new();
+    let belt_band = (BELT_BAND_HZ[0], BELT_BAND_HZ[1]);
+    let [belt_bp, belt_0, belt_02]: [Vec<f64>; 3] = band::band_pass_many(
+        &mut planner,
+        &belt,
+        dt,
+        &[belt_band, (b0[0], b0[1]), (b02[0], b02[1])],
+    )
+    .try_into()
+    .unwrap_or_else(|_| unreachable!("three bands in, three out"));
+    let [bsg_hf, bsg_bp]: [Vec<f64>; 2] = band::band_pass_many(
+        &mut planner,
+        &bsg,
+        dt,
+        &[(BELT_BAND_HZ[1], f64::INFINITY), belt_band],
+    )
+    .try_into()
+    .unwrap_or_else(|_| unreachable!("two bands in, two out"));
     let stop = release.unwrap_or(end);
     let mut windows = BTreeMap::new();
     windows.insert("start".to_string(), [begin, stop]);
