@@ -436,6 +436,7 @@ pub fn bench(a: BenchArgs, log: LogFormat) -> anyhow::Result<()> {
         trace: rows,
         summary,
         ecu_trace,
+        bus_log: Vec::new(),
     };
     output::write_run(&a.out, &run, ratio)?;
     let frames_rejected: u64 = plant_rep

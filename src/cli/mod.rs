@@ -19,6 +19,7 @@ pub mod config_cmd;
 pub mod dbc;
 pub mod identify;
 pub mod monitor;
+pub mod monitor_tui;
 pub mod plot_drive;
 pub mod proc;
 pub mod rt_probe;

@@ -34,9 +34,9 @@ pub struct MonitorArgs {
     /// (the roles' values are shown).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// The bus to listen on (`can0`, `vcan0`, `udp:GROUP:PORT`).
-    #[arg(long)]
-    pub iface: String,
+    /// The bus to listen on (`can0`, `vcan0`, `udp:GROUP:PORT`); or --log.
+    #[arg(long, required_unless_present = "log")]
+    pub iface: Option<String>,
     /// Report period.
     #[arg(long, default_value_t = 1.0)]
     pub period_s: f64,
@@ -46,10 +46,176 @@ pub struct MonitorArgs {
     /// No table on stderr, only the JSON lines.
     #[arg(long)]
     pub quiet: bool,
+    /// A live view in the terminal (messages, signals, roles with sparklines, events) instead
+    /// of the table; keys: arrows select, p pause, / filter, q quit. The final JSON object goes
+    /// to stdout on quit.
+    #[arg(long)]
+    pub tui: bool,
+    /// Read a candump log (`candump -l` format, e.g. a bench's or `sim --bus-log`'s
+    /// candump.log) instead of a bus.
+    #[arg(long, value_name = "FILE", conflicts_with = "iface")]
+    pub log: Option<PathBuf>,
+    /// With --log: replay speed, 1 = as recorded, 10 = ten times faster, 0 = as fast as it
+    /// reads.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+}
+
+/// Where frames come from: a bus (kernel receive times) or a candump log (its times, replayed
+/// at a speed).
+pub struct Source {
+    kind: SourceKind,
+    t0: Option<f64>,
+    t_now: f64,
+    label: String,
+}
+
+enum SourceKind {
+    Bus(ListenOnly),
+    Log {
+        frames: Vec<(f64, Frame)>,
+        next: usize,
+        speed: f64,
+        wall0: std::time::Instant,
+    },
+}
+
+impl Source {
+    /// Takes one frame, if one is due within `timeout`, into the monitor and polls it. `None`:
+    /// a log has ended (nothing more will come).
+    pub fn next(&mut self, mon: &mut Monitor, timeout: Duration) -> anyhow::Result<Option<bool>> {
+        match &mut self.kind {
+            SourceKind::Bus(bus) => {
+                // Time is the kernel's receive time from the first frame on; without frames,
+                // the wall clock (so that a silent bus times out).
+                let got = if let Some((ts, f)) = bus.recv_timeout(timeout)? {
+                    if self.t0.is_none() {
+                        // Authenticated messages carry the sender's CLOCK_MONOTONIC ms; the
+                        // receive times here are the wall clock: place the first frame on the
+                        // monotonic one.
+                        let age_s = (bsg_hil::bus::unix_now_s() - ts).max(0.0);
+                        mon.set_clock_origin_ms(
+                            bsg_hil::rt::clock::now_ns() as f64 / 1e6 - age_s * 1e3,
+                        );
+                    }
+                    let base = *self.t0.get_or_insert(ts);
+                    self.t_now = ts - base;
+                    mon.on_frame(self.t_now, f.id, f.extended, f.payload());
+                    true
+                } else {
+                    if let Some(base) = self.t0 {
+                        self.t_now = self.t_now.max(bsg_hil::bus::unix_now_s() - base);
+                    }
+                    false
+                };
+                if self.t0.is_some() {
+                    mon.poll(self.t_now);
+                }
+                Ok(Some(got))
+            }
+            SourceKind::Log {
+                frames,
+                next,
+                speed,
+                wall0,
+            } => {
+                let Some(&(ts, f)) = frames.get(*next) else {
+                    return Ok(None);
+                };
+                if self.t0.is_none() {
+                    // A log's times are its senders' only for `sim --bus-log` (from 0):
+                    // authenticated messages of a bench's log read as stale.
+                    mon.set_clock_origin_ms(ts * 1e3);
+                }
+                let base = *self.t0.get_or_insert(ts);
+                let rel = ts - base;
+                if *speed > 0.0 {
+                    let due = rel / *speed;
+                    let el = wall0.elapsed().as_secs_f64();
+                    if el < due {
+                        std::thread::sleep(timeout.min(Duration::from_secs_f64(due - el)));
+                        if wall0.elapsed().as_secs_f64() < due {
+                            return Ok(Some(false));
+                        }
+                    }
+                }
+                *next += 1;
+                self.t_now = rel;
+                mon.on_frame(rel, f.id, f.extended, f.payload());
+                mon.poll(rel);
+                Ok(Some(true))
+            }
+        }
+    }
+
+    /// Time now, s from the first frame.
+    pub fn t_now(&self) -> f64 {
+        self.t_now
+    }
+
+    /// What it reads, for a title.
+    pub fn label(&self) -> String {
+        self.label.clone()
+    }
+
+    /// The bus's status (a log: none).
+    pub fn status(&self) -> BusStatus {
+        match &self.kind {
+            SourceKind::Bus(b) => b.status(),
+            SourceKind::Log { .. } => BusStatus::default(),
+        }
+    }
+
+    /// Sends refused (always 0: nothing here sends).
+    pub fn send_refused(&self) -> u64 {
+        match &self.kind {
+            SourceKind::Bus(b) => b.1,
+            SourceKind::Log { .. } => 0,
+        }
+    }
+}
+
+/// Reads a candump log's frames with their times; a bad line stops it, naming the line.
+fn read_log(path: &std::path::Path) -> anyhow::Result<Vec<(f64, Frame)>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| UsageError(format!("{}: cannot read: {e}", path.display())))?;
+    let mut frames = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        match bsg_hil::dbc::candump::parse_line(line) {
+            Ok(None) => {}
+            Ok(Some(l)) => {
+                let t = l.t_s.ok_or_else(|| {
+                    UsageError(format!(
+                        "{}:{}: a line without a time: --log reads `candump -l` lines, `(t) iface ID#DATA`",
+                        path.display(),
+                        n + 1
+                    ))
+                })?;
+                if let Some(&(prev, _)) = frames.last() {
+                    if t < prev {
+                        return Err(UsageError(format!(
+                            "{}:{}: time {t} goes back from {prev}",
+                            path.display(),
+                            n + 1
+                        ))
+                        .into());
+                    }
+                }
+                frames.push((t, l.frame));
+            }
+            Err(e) => {
+                return Err(UsageError(format!("{}:{}: {e}", path.display(), n + 1)).into());
+            }
+        }
+    }
+    if frames.is_empty() {
+        return Err(UsageError(format!("{}: no frames", path.display())).into());
+    }
+    Ok(frames)
 }
 
 /// A bus that cannot send: the monitor's guarantee, in the type.
-struct ListenOnly(Box<dyn Bus + Send>, u64);
+pub struct ListenOnly(Box<dyn Bus + Send>, u64);
 
 impl Bus for ListenOnly {
     fn send(&mut self, _f: &Frame) -> Result<(), BusError> {
@@ -112,55 +278,89 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
             (db, MonitorConfig::default(), None)
         }
     };
-    let spec: BusSpec = a.iface.parse()?;
-    let lo = listen_only(&spec);
-    match lo {
-        Some(true) => tracing::info!(bus = %spec, "controller in listen-only mode"),
-        Some(false) if spec.is_physical() => tracing::warn!(
-            bus = %spec,
-            "the controller is not in listen-only mode: it acknowledges frames on the wire \
-             (this program sends none); for a silent listener: ip link set {} down; ip link set {} \
-             type can listen-only on; ip link set {} up",
-            a.iface, a.iface, a.iface
-        ),
-        _ => {}
+    if !(a.speed >= 0.0 && a.speed.is_finite()) {
+        return Err(UsageError("--speed must be ≥ 0 (0: as fast as it reads)".into()).into());
     }
-    let mut bus = ListenOnly(crate::cli::proc::open_bus(&spec)?, 0);
+    let (mut src, lo) = match (&a.log, &a.iface) {
+        (Some(log), _) => (
+            Source {
+                kind: SourceKind::Log {
+                    frames: read_log(log)?,
+                    next: 0,
+                    speed: a.speed,
+                    wall0: std::time::Instant::now(),
+                },
+                t0: None,
+                t_now: 0.0,
+                label: format!("log {}", log.display()),
+            },
+            None,
+        ),
+        (None, Some(iface)) => {
+            let spec: BusSpec = iface.parse()?;
+            let lo = listen_only(&spec);
+            match lo {
+                Some(true) => tracing::info!(bus = %spec, "controller in listen-only mode"),
+                Some(false) if spec.is_physical() => tracing::warn!(
+                    bus = %spec,
+                    "the controller is not in listen-only mode: it acknowledges frames on the wire \
+                     (this program sends none); for a silent listener: ip link set {} down; ip link set {} \
+                     type can listen-only on; ip link set {} up",
+                    iface, iface, iface
+                ),
+                _ => {}
+            }
+            (
+                Source {
+                    kind: SourceKind::Bus(ListenOnly(crate::cli::proc::open_bus(&spec)?, 0)),
+                    t0: None,
+                    t_now: 0.0,
+                    label: format!("{spec}"),
+                },
+                lo,
+            )
+        }
+        (None, None) => return Err(UsageError("give --iface IF or --log FILE".into()).into()),
+    };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for sig in [signal_hook_like::SIGINT, signal_hook_like::SIGTERM] {
         signal_hook_like::register(sig, stop.clone())?;
     }
     let mut mon = Monitor::new(&db, monitor_cfg);
+    if a.tui {
+        let (db2, roles2) = (db.clone(), roles);
+        let period = a.period_s;
+        let v = crate::cli::monitor_tui::run(src, mon, &db, roles, stop, move |mon, t, src| {
+            let mut last = vec![0; db2.messages.len()];
+            snapshot(
+                &db2,
+                mon,
+                &mut last,
+                roles2.as_ref(),
+                t,
+                period,
+                lo,
+                src.send_refused(),
+                src.status(),
+                true,
+            )
+        })?;
+        out!("{}", serde_json::to_string(&v)?)?;
+        return Ok(());
+    }
     let mut last_counts: Vec<u64> = vec![0; db.messages.len()];
-    let mut t0: Option<f64> = None;
     let mut next_report = a.period_s;
-    let mut t_now = 0.0;
     let wall0 = std::time::Instant::now();
+    let mut ended = false;
     loop {
-        let stopping = stop.load(std::sync::atomic::Ordering::Relaxed)
+        let stopping = ended
+            || stop.load(std::sync::atomic::Ordering::Relaxed)
             || (a.duration_s > 0.0 && wall0.elapsed().as_secs_f64() >= a.duration_s);
-        if !stopping {
-            // Time is the kernel's receive time from the first frame on; without frames, the
-            // wall clock (so that a silent bus times out).
-            if let Some((ts, f)) = bus.recv_timeout(Duration::from_millis(20))? {
-                if t0.is_none() {
-                    // Authenticated messages carry the sender's CLOCK_MONOTONIC ms; the receive
-                    // times here are the wall clock: place the first frame on the monotonic one.
-                    let age_s = (bsg_hil::bus::unix_now_s() - ts).max(0.0);
-                    mon.set_clock_origin_ms(
-                        bsg_hil::rt::clock::now_ns() as f64 / 1e6 - age_s * 1e3,
-                    );
-                }
-                let base = *t0.get_or_insert(ts);
-                t_now = ts - base;
-                mon.on_frame(t_now, f.id, f.extended, f.payload());
-            } else if let Some(base) = t0 {
-                t_now = t_now.max(bsg_hil::bus::unix_now_s() - base);
-            }
-            if t0.is_some() {
-                mon.poll(t_now);
-            }
+        if !stopping && src.next(&mut mon, Duration::from_millis(20))?.is_none() {
+            ended = true;
+            continue;
         }
+        let t_now = src.t_now();
         if stopping || t_now >= next_report {
             let v = snapshot(
                 &db,
@@ -170,7 +370,8 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
                 t_now,
                 a.period_s,
                 lo,
-                &bus,
+                src.send_refused(),
+                src.status(),
                 stopping,
             );
             out!("{}", serde_json::to_string(&v)?)?;
@@ -194,7 +395,8 @@ fn snapshot(
     t_s: f64,
     period_s: f64,
     listen_only: Option<bool>,
-    bus: &ListenOnly,
+    send_refused: u64,
+    status: BusStatus,
     fin: bool,
 ) -> Value {
     let msgs: Vec<Value> = db
@@ -248,7 +450,7 @@ fn snapshot(
     json!({
         "t_s": t_s, "final": fin, "messages": msgs, "roles": role_values,
         "unknown_ids": mon.unknown_ids, "listen_only": listen_only,
-        "frames_sent": 0, "send_attempts_refused": bus.1, "bus_status": bus.status(),
+        "frames_sent": 0, "send_attempts_refused": send_refused, "bus_status": status,
     })
 }
 

@@ -51,6 +51,11 @@ pub struct SimArgs {
     /// bus.link = "dbc".
     #[arg(long, value_name = "FILE")]
     pub faults: Option<PathBuf>,
+    /// Also write every frame on the in-process bus to DIR/candump.log (candump -l format, the
+    /// simulated time from 0, as interface `sim`): what a listener behind the fault gateway sees,
+    /// for `dbc decode` or `monitor --tui --log`. Needs bus.link = "dbc".
+    #[arg(long)]
+    pub bus_log: bool,
 }
 
 /// `bsg-hil sim`.
@@ -79,7 +84,14 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    run_sim(&s, &kinds, &a.out, faults.as_ref())
+    if a.bus_log && s.bus.link != bsg_hil::config::LinkKind::Dbc {
+        return Err(crate::cli::UsageError(format!(
+            "--bus-log records frames: {} needs bus.link = \"dbc\"",
+            a.scenario.display()
+        ))
+        .into());
+    }
+    run_sim(&s, &kinds, &a.out, faults.as_ref(), a.bus_log)
 }
 
 fn run_sim(
@@ -87,11 +99,12 @@ fn run_sim(
     kinds: &[TuningKind],
     out: &Path,
     faults: Option<&(bsg_hil::dbc::Database, bsg_hil::faults::FaultScenario)>,
+    bus_log: bool,
 ) -> anyhow::Result<()> {
     let ratio = s.ratio();
     let mut runs = Vec::new();
     for &k in kinds {
-        let (r, fr) = sim::run_with_faults(s, k, faults.map(|f| &f.1))?;
+        let (r, fr) = sim::run_logged(s, k, faults.map(|f| &f.1), bus_log)?;
         let dir = if kinds.len() > 1 {
             out.join(k.as_str())
         } else {
@@ -99,6 +112,25 @@ fn run_sim(
         };
         sim::output::write_run(&dir, &r, ratio)
             .with_context(|| format!("writing results to {}", dir.display()))?;
+        if bus_log {
+            use std::io::Write;
+            let path = dir.join("candump.log");
+            let mut w = std::io::BufWriter::new(
+                std::fs::File::create(&path)
+                    .with_context(|| format!("creating {}", path.display()))?,
+            );
+            for (t, f) in &r.bus_log {
+                writeln!(
+                    w,
+                    "{}",
+                    bsg_hil::dbc::candump::format_log_line(*t, "sim", f)
+                )
+                .with_context(|| format!("writing {}", path.display()))?;
+            }
+            w.flush()
+                .with_context(|| format!("writing {}", path.display()))?;
+            out!("  bus log: {} ({} frames)", path.display(), r.bus_log.len())?;
+        }
         print_summary(&r.summary, &dir)?;
         if let (Some((db, sc)), Some(fr)) = (faults, &fr) {
             let acc = bsg_hil::faults::account::account(

@@ -327,6 +327,8 @@ pub struct SimRun {
     pub summary: Summary,
     /// The ECU's rows, as its process writes ecu-trace.csv (DBC link; empty for `direct`).
     pub ecu_trace: Vec<EcuRow>,
+    /// Every frame on the bus with its simulated time, when asked for (`sim --bus-log`).
+    pub bus_log: Vec<(f64, crate::bus::Frame)>,
 }
 
 fn ticks(key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
@@ -349,6 +351,34 @@ struct Recorder {
     ecu_rows: Vec<EcuRow>,
     t_fire: Option<f64>,
     diverged: bool,
+    /// Every frame each node received, with the simulated time (`sim --bus-log`).
+    bus_log: Option<Vec<(f64, crate::bus::Frame)>>,
+}
+
+/// A node's bus that records what the node receives (offline: allocation is allowed here).
+struct Tap<'a> {
+    inner: &'a mut dyn crate::bus::Bus,
+    clock: SimClock,
+    log: Vec<(f64, crate::bus::Frame)>,
+}
+
+impl crate::bus::Bus for Tap<'_> {
+    fn send(&mut self, frame: &crate::bus::Frame) -> Result<(), crate::bus::BusError> {
+        self.inner.send(frame)
+    }
+    fn try_recv(&mut self) -> Result<Option<crate::bus::Frame>, crate::bus::BusError> {
+        let f = self.inner.try_recv()?;
+        if let Some(f) = &f {
+            self.log.push((
+                crate::rt::clock::Clock::now_ns(&self.clock) as f64 * 1e-9,
+                *f,
+            ));
+        }
+        Ok(f)
+    }
+    fn status(&self) -> crate::bus::BusStatus {
+        self.inner.status()
+    }
 }
 
 impl Recorder {
@@ -403,6 +433,22 @@ fn run_link(
             (&mut p[0], &mut e[0], None)
         }
     };
+    let logging = rec.bus_log.is_some();
+    let mut ptap = Tap {
+        inner: pbus,
+        clock: clock.clone(),
+        log: Vec::new(),
+    };
+    let mut etap = Tap {
+        inner: ebus,
+        clock: clock.clone(),
+        log: Vec::new(),
+    };
+    let (pbus, ebus): (&mut dyn crate::bus::Bus, &mut dyn crate::bus::Bus) = if logging {
+        (&mut ptap, &mut etap)
+    } else {
+        (ptap.inner, etap.inner)
+    };
     let rows_per_s = 1.0 / s.sim.trace_period_s + 1.0 / s.ecu.cycle_s;
     let mut trace: Vec<TraceRecord> =
         Vec::with_capacity((s.scenario.duration_s * rows_per_s * 1.05) as usize + 16);
@@ -454,6 +500,11 @@ fn run_link(
     rec.t_fire = pnode.plant.t_fire_s();
     crate::trace::merge_ecu(&mut rec.trace, &ecu_rows);
     rec.ecu_rows = ecu_rows;
+    if let Some(log) = &mut rec.bus_log {
+        log.append(&mut ptap.log);
+        log.append(&mut etap.log);
+        log.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
     Ok((reports, wall_s, handle.map(|h| h.take_log())))
 }
 
@@ -498,6 +549,17 @@ pub fn run_with_faults(
     kind: TuningKind,
     faults: Option<&FaultScenario>,
 ) -> Result<(SimRun, Option<FaultRun>), SimError> {
+    run_logged(s, kind, faults, false)
+}
+
+/// [`run_with_faults`], and with `bus_log` every frame either node received, in time order, in
+/// [`SimRun::bus_log`] (the DBC link only; what a listener on the wire behind the gateway sees).
+pub fn run_logged(
+    s: &Scenario,
+    kind: TuningKind,
+    faults: Option<&FaultScenario>,
+    bus_log: bool,
+) -> Result<(SimRun, Option<FaultRun>), SimError> {
     if faults.is_some() && s.bus.link != LinkKind::Dbc {
         return Err(SimError::Timing {
             key: "bus.link",
@@ -517,6 +579,7 @@ pub fn run_with_faults(
         ecu_rows: Vec::new(),
         t_fire: None,
         diverged: false,
+        bus_log: bus_log.then(Vec::new),
     };
     // Set-up (DBC parsing, tables) is not part of the real-time factor: each branch times its loop.
     let (tuning, release, po, loop_delay_s, bus, wall_s) = match s.bus.link {
@@ -664,6 +727,7 @@ pub fn run_with_faults(
             trace: rec.trace,
             summary,
             ecu_trace: rec.ecu_rows,
+            bus_log: rec.bus_log.unwrap_or_default(),
         },
         fault_run,
     ))
