@@ -121,3 +121,70 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     inv = [m for m in lines[-1]["messages"] if m["message"] == "INV_Status"][0]
     assert inv["received"] == sum(1 for l in (run / "candump.log").read_text().splitlines() if " 110#" in l)
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not __import__("os").environ.get("BSG_HIL_VCAN") or not __import__("os").path.exists("/sys/class/net/vcan1"),
+                    reason="needs vcan0 and vcan1: run tools/vcan-vm tools/test-can")
+def test_the_tui_on_the_running_bench(bsg_hil, root, tmp_path, session):
+    """The bench in the VM (ECU on vcan0, plant on vcan1, the python-can gateway between them
+    applying burst-drop-speed: 20 ms without inverter status), the monitor's TUI on vcan0: the
+    messages at their rates while the bench runs, the timeout and the ECU's safe state and re-arm
+    as events; on quit its counts equal the bench recorder's of vcan0 exactly, and the ECU's report of
+what it received but for the frames after its loop ended (at most 2)."""
+    import os
+    import signal
+    import sys
+    iface = os.environ["BSG_HIL_VCAN"]
+    out = tmp_path / "bench"
+    out.mkdir()
+    final = tmp_path / "final.json"
+    cmd = (f"cd {root} && {bsg_hil} monitor --tui --config config/engine-start.toml --iface {iface}"
+           f" > {final}; echo EXIT $? >> {final}; sleep 120")
+    tmux("new-session", "-d", "-s", session, "-x", "160", "-y", "80", cmd)
+    wait_for(session, "bsg-hil monitor")
+    gw = subprocess.Popen(
+        [sys.executable, "-m", "bsghil_tools.gateway", "--a", iface, "--b", "vcan1", "--dbc", "dbc/bsg_p0.dbc",
+         "--scenario", "tests/faults/burst-drop-speed.toml", "--log", str(out / "faults.jsonl"),
+         "--duration-s", "600", "--summary", str(out / "gateway.json")],
+        cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
+    bench = subprocess.Popen(
+        [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", iface, "--plant-iface", "vcan1",
+         "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", "--set", "scenario.duration_s=4"],
+        cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(session, "engine_state: cranking -> running", timeout=60)
+        time.sleep(1.5)  # a full second of rate window inside the run
+        s = screen(session)
+    finally:
+        b_out, b_err = bench.communicate(timeout=600)
+        gw.send_signal(signal.SIGINT)
+        gw.wait(timeout=30)
+    assert bench.returncode == 0, b_out + b_err
+    for name, hz in DBC_HZ.items():
+        m = re.search(rf"^│\S+\s+{name}\s+([0-9.]+)\s+([0-9.]+)", s, re.M)
+        assert m, f"{name} not on the screen:\n{s}"
+        assert abs(float(m.group(1)) / hz - 1) < 0.05, (name, m.group(1), hz, s)
+    # The events while it ran (the bench's end times every message out later).
+    assert "timeout: INV_Status" in s, s
+    assert "inverter_mode: torque -> off (ECU safe state or shutdown)" in s and "inverter_mode: off -> standby" in s, s
+    tmux("send-keys", "-t", session, "q")
+    end = time.monotonic() + 10
+    while "EXIT" not in (final.read_text() if final.exists() else "") and time.monotonic() < end:
+        time.sleep(0.1)
+    text = final.read_text()
+    assert text.strip().endswith("EXIT 0"), text[-500:]
+    got = {m["message"]: m for m in json.loads([l for l in text.splitlines() if l.startswith("{")][-1])["messages"]}
+    # The bench's own recorder of vcan0 saw the same frames, exactly; the ECU the same but for the
+    # frames that came after its loop had ended (the plant's last cycle or two).
+    recorded = collections.Counter(l.split()[2].split("#")[0] for l in (out / "candump.log").read_text().splitlines()
+                                   if l.split()[1] == iface)
+    for name, m in got.items():
+        assert m["received"] == recorded["%03X" % m["id"]], (name, m["received"], recorded["%03X" % m["id"]])
+    ecu = json.loads((out / "ecu-report.json").read_text())
+    for rx in ecu["node"]["rx"]:
+        extra = got[rx["message"]]["received"] - rx["counts"]["received"]
+        assert 0 <= extra <= 2, (rx["message"], got[rx["message"]]["received"], rx["counts"]["received"])
+        if rx["message"] == "INV_Status":
+            assert rx["counts"]["timeouts"] >= 1 and got["INV_Status"]["timeouts"] >= 1
