@@ -75,17 +75,24 @@ fn the_nominal_belt_and_the_tunings_from_it() {
 fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
     // the nominal belt. Measured bounds (README "Identifying the belt"): Ω0 within 1 % and Ω02
-    // within 2 % for the multisine and the PRBS, Ω02 within 4 % for the chirp (its energy
-    // sweeps past the anti-resonance once); the damping within 20 % on the softer belt only (not the chirp).
+    // within 2 % for the multisine and the PRBS (10 s), within 3 % for the chirp (20 s); the
+    // damping within 20 % on the softer belt; on the stiffer one a warning that the engine's
+    // second order sits on its mode (the next test identifies it clear of it).
     for signal in ["multisine", "chirp", "prbs"] {
         for f in [0.7, 1.3] {
-            let set = vec![
+            let mut set = vec![
                 format!("ecu.identify.signal={signal}"),
                 format!("belt.stiffness_n_m={}", K_L * f),
                 format!("belt.damping_n_s_m={}", D_L * (2.0 - f)),
                 format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
                 format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
             ];
+            if signal == "chirp" {
+                // A sweep visits each frequency once, a fifth of the multisine's energy per
+                // bin: the chirp is offered at 20 s (README "Identifying the belt").
+                set.push("ecu.identify.duration_s=20".into());
+                set.push("scenario.duration_s=22".into());
+            }
             let (s, id) = identify(&set);
             let (o0, o02) = truth(&s);
             let what = format!(
@@ -93,7 +100,7 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
                 id.omega0_rad_s, id.omega02_rad_s
             );
             assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
-            let tol = if signal == "chirp" { 0.04 } else { 0.02 };
+            let tol = if signal == "chirp" { 0.03 } else { 0.02 };
             assert!(rel(id.omega02_rad_s, o02) < tol, "{what}");
             // The design it proposes moves with the truth, away from the assumption.
             let (a0, a02) = (id.assumed_omega0_rad_s, id.assumed_omega02_rad_s);
@@ -105,14 +112,61 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
                 (id.omega0_rad_s - o0).abs() < 0.1 * (a0 - o0).abs(),
                 "{what}"
             );
-            if f < 1.0 && signal != "chirp" {
+            if f < 1.0 {
                 assert!(
                     rel(id.belt_damping_n_s_m, D_L * (2.0 - f)) < 0.2,
                     "{what}: d_L {}",
                     id.belt_damping_n_s_m
                 );
             }
+            // The stiffer belt's mode (24.4 Hz) sits beside the second order at 800 rpm
+            // (26.7 Hz): said; the softer one's (17.9 Hz) is clear of it.
+            assert_eq!(
+                id.warnings.len(),
+                usize::from(f > 1.0),
+                "{what}: {:?}",
+                id.warnings
+            );
         }
+    }
+}
+
+#[test]
+fn the_stiffer_belt_identified_at_an_idle_clear_of_the_second_order() {
+    // What the warning proposes: the same plant at a 1000 rpm idle (second order 33.3 Hz, 37 %
+    // above Ω0): no warning, and the damping within 20 % with the multisine and the PRBS. The
+    // chirp (20 s, as offered) holds Ω0 and Ω02; its damping is not yet within 20 % (+53 %
+    // measured here: README "Identifying the belt", not yet).
+    for signal in ["multisine", "chirp", "prbs"] {
+        let mut set = vec![
+            format!("ecu.identify.signal={signal}"),
+            format!("belt.stiffness_n_m={}", K_L * 1.3),
+            format!("belt.damping_n_s_m={}", D_L * 0.7),
+            format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
+            format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
+            "engine.idle_speed_rpm=1000".into(),
+        ];
+        if signal == "chirp" {
+            set.push("ecu.identify.duration_s=20".into());
+            set.push("scenario.duration_s=22".into());
+        }
+        let (s, id) = identify(&set);
+        let (o0, o02) = truth(&s);
+        let what = format!(
+            "{signal}: Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
+            id.omega0_rad_s, id.omega02_rad_s, id.belt_damping_n_s_m
+        );
+        assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
+        assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
+        if signal != "chirp" {
+            assert!(rel(id.belt_damping_n_s_m, D_L * 0.7) < 0.2, "{what}");
+        }
+        assert!(id.warnings.is_empty(), "{what}: {:?}", id.warnings);
+        assert!(
+            (id.crank_speed_rpm - 1000.0).abs() < 30.0,
+            "{}",
+            id.crank_speed_rpm
+        );
     }
 }
 

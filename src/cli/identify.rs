@@ -178,6 +178,9 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
             t.discrete_max_root
         )?;
     }
+    for w in &id.warnings {
+        out!("  warning: {w}")?;
+    }
     out!("  wrote {}/{{identify.json,bode.svg}}", a.out.display())?;
     if let Some(f) = &a.write_tuning {
         use std::io::Write;

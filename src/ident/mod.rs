@@ -105,6 +105,35 @@ pub struct Identification {
     pub frf: frf::Frf,
     /// Wall time of the analysis, s.
     pub analysis_s: f64,
+    /// The engine's mean crank speed over the excitation, rpm.
+    pub crank_speed_rpm: f64,
+    /// Where the result is less sure than its bounds say (an engine order on the belt mode).
+    pub warnings: Vec<String>,
+}
+
+/// An engine order closer than this (relative) to Ω0 makes the belt damping unreliable.
+pub const ORDER_CLEARANCE: f64 = 0.15;
+
+/// Warnings for the engine's firing orders (2nd and 4th of a four-cylinder four-stroke) near the
+/// identified belt mode: their pulses (tens of N m of gas torque at idle) sit on the resonance's
+/// flank, and the damping read from it is off by more than its bound (measured: −33 / +46 % with
+/// the second order 9 % above Ω0).
+pub fn order_warnings(crank_rpm: f64, omega0_rad_s: f64) -> Vec<String> {
+    let f0 = omega0_rad_s / (2.0 * std::f64::consts::PI);
+    let rot = crank_rpm / 60.0;
+    [(2.0, "second"), (4.0, "fourth")]
+        .iter()
+        .filter(|(k, _)| (k * rot / f0 - 1.0).abs() < ORDER_CLEARANCE)
+        .map(|(k, name)| {
+            format!(
+                "the engine's {name} order ({:.1} Hz at {crank_rpm:.0} rpm) lies within {:.0} % of the belt mode Ω0 ({f0:.1} Hz): Ω0 and Ω02 hold, the belt damping does not; identify again at an idle speed that moves the order clear (e.g. {:.0} rpm)",
+                k * rot,
+                100.0 * ORDER_CLEARANCE,
+                // The nearest idle speed putting this order 25 % above Ω0.
+                1.25 * f0 * 60.0 / k
+            )
+        })
+        .collect()
 }
 
 /// The scenario with `[ecu.assumed]` set to what was identified.
@@ -183,6 +212,9 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let (ao01, ao02, ao0) = p.model.resonances_rad_s();
     let _ = ao01;
     let band: Vec<f64> = frf.coherence.clone();
+    let crank_rpm =
+        crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64 / p.model.ratio);
+    let warnings = order_warnings(crank_rpm, f.omega0_rad_s.value);
     Ok(Identification {
         scenario: s.scenario.name.clone(),
         omega0_rad_s: f.omega0_rad_s.value,
@@ -210,6 +242,8 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         tunings: tun,
         frf,
         analysis_s: t0.elapsed().as_secs_f64(),
+        crank_speed_rpm: crank_rpm,
+        warnings,
     })
 }
 
