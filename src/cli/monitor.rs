@@ -133,7 +133,10 @@ impl Source {
                     let due = rel / *speed;
                     let el = wall0.elapsed().as_secs_f64();
                     if el < due {
-                        std::thread::sleep(timeout.min(Duration::from_secs_f64(due - el)));
+                        std::thread::sleep(
+                            Duration::try_from_secs_f64(due - el)
+                                .map_or(timeout, |d| d.min(timeout)),
+                        );
                         if wall0.elapsed().as_secs_f64() < due {
                             return Ok(Some(false));
                         }
@@ -184,9 +187,9 @@ fn read_log(path: &std::path::Path) -> anyhow::Result<Vec<(f64, Frame)>> {
         match bsg_hil::dbc::candump::parse_line(line) {
             Ok(None) => {}
             Ok(Some(l)) => {
-                let t = l.t_s.ok_or_else(|| {
+                let t = l.t_s.filter(|t| t.is_finite() && t.abs() < 1e12).ok_or_else(|| {
                     UsageError(format!(
-                        "{}:{}: a line without a time: --log reads `candump -l` lines, `(t) iface ID#DATA`",
+                        "{}:{}: a line without a finite time (UNIX seconds or from 0): --log reads `candump -l` lines, `(t) iface ID#DATA`",
                         path.display(),
                         n + 1
                     ))
@@ -278,8 +281,11 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
             (db, MonitorConfig::default(), None)
         }
     };
-    if !(a.speed >= 0.0 && a.speed.is_finite()) {
-        return Err(UsageError("--speed must be ≥ 0 (0: as fast as it reads)".into()).into());
+    if !(a.speed == 0.0 || (1e-3..=1e6).contains(&a.speed)) {
+        return Err(UsageError(
+            "--speed must be 0 (as fast as it reads) or in [0.001, 1e6]".into(),
+        )
+        .into());
     }
     let (mut src, lo) = match (&a.log, &a.iface) {
         (Some(log), _) => (
@@ -329,27 +335,37 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
     let mut mon = Monitor::new(&db, monitor_cfg);
     if a.tui {
         let (db2, roles2) = (db.clone(), roles);
-        let period = a.period_s;
-        let v = crate::cli::monitor_tui::run(src, mon, &db, roles, stop, move |mon, t, src| {
-            let mut last = vec![0; db2.messages.len()];
-            snapshot(
-                &db2,
-                mon,
-                &mut last,
-                roles2.as_ref(),
-                t,
-                period,
-                lo,
-                src.send_refused(),
-                src.status(),
-                true,
-            )
-        })?;
+        let duration = (a.duration_s > 0.0).then_some(a.duration_s);
+        let v = crate::cli::monitor_tui::run(
+            src,
+            mon,
+            &db,
+            roles,
+            stop,
+            duration,
+            move |mon, t, src| {
+                // The final object's rates: the mean since the first frame.
+                let mut last = vec![0; db2.messages.len()];
+                snapshot(
+                    &db2,
+                    mon,
+                    &mut last,
+                    roles2.as_ref(),
+                    t,
+                    t,
+                    lo,
+                    src.send_refused(),
+                    src.status(),
+                    true,
+                )
+            },
+        )?;
         out!("{}", serde_json::to_string(&v)?)?;
         return Ok(());
     }
     let mut last_counts: Vec<u64> = vec![0; db.messages.len()];
     let mut next_report = a.period_s;
+    let mut last_report_t = 0.0;
     let wall0 = std::time::Instant::now();
     let mut ended = false;
     loop {
@@ -362,13 +378,18 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
         }
         let t_now = src.t_now();
         if stopping || t_now >= next_report {
+            // One report per crossing, however far a gap in the bus carried the time; its rates
+            // over the bus time it covers.
+            let span = t_now - last_report_t;
+            last_report_t = t_now;
+            next_report = ((t_now / a.period_s).floor() + 1.0) * a.period_s;
             let v = snapshot(
                 &db,
                 &mon,
                 &mut last_counts,
                 roles.as_ref(),
                 t_now,
-                a.period_s,
+                span,
                 lo,
                 src.send_refused(),
                 src.status(),
@@ -378,7 +399,6 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
             if !a.quiet {
                 table(&v)?;
             }
-            next_report += a.period_s;
             if stopping {
                 return Ok(());
             }
@@ -393,7 +413,7 @@ fn snapshot(
     last: &mut [u64],
     roles: Option<&Resolved>,
     t_s: f64,
-    period_s: f64,
+    span_s: f64,
     listen_only: Option<bool>,
     send_refused: u64,
     status: BusStatus,
@@ -412,7 +432,8 @@ fn snapshot(
             json!({
                 "message": m.name, "id": m.id, "extended": m.extended,
                 "received": c.received, "accepted": c.accepted,
-                "rate_hz": recent as f64 / period_s,
+                // Over the bus time since the previous report (the first: since the first frame).
+                "rate_hz": if span_s > 0.0 { recent as f64 / span_s } else { 0.0 },
                 "dbc_rate_hz": m.cycle_s.map(|c| 1.0 / c),
                 "mean_cycle_ms": j.mean_s * 1e3, "jitter_ms": j.std_s * 1e3,
                 "min_cycle_ms": j.min_s * 1e3, "max_cycle_ms": j.max_s * 1e3,

@@ -7,8 +7,9 @@
 //! dropped) and, every 100 ms of wall time, offers a snapshot to the display through a channel
 //! of one; a display still drawing the last one makes the reader skip this one, so a slow
 //! terminal costs frames of the display, never frames of the counts. Keys: ↑/↓ select, `p`
-//! pause the display, `/` filter by name or ID (Enter applies, Esc clears), `q` quit. On quit the
-//! final JSON object (the same as without `--tui`) goes to stdout.
+//! pause the display, `/` filter by name or ID (Enter applies, Esc clears), `q` or Ctrl-C quit.
+//! On quit the final JSON object goes to stdout (as without `--tui`; its rates are the means
+//! since the first frame).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -123,6 +124,8 @@ pub struct Reader {
     next_sample: f64,
     last_bus: BusStatus,
     last_unknown: u64,
+    /// Rejections per message at the last snapshot (its `errors` state).
+    snap_rejected: Vec<u64>,
 }
 
 fn role_text(roles: &Resolved, mon: &Monitor, id: RoleId) -> Option<(String, Option<f64>)> {
@@ -166,6 +169,7 @@ impl Reader {
             next_sample: 0.0,
             last_bus: BusStatus::default(),
             last_unknown: 0,
+            snap_rejected: vec![0; n],
         }
     }
 
@@ -178,6 +182,9 @@ impl Reader {
 
     /// After the monitor saw frames up to `t_s`: events and samples every [`SAMPLE_S`].
     pub fn observe(&mut self, mon: &Monitor, t_s: f64, bus: &BusStatus) {
+        // State changes on every frame (a one-cycle fault-reset must not be missed); the rest
+        // every SAMPLE_S of bus time.
+        self.coded_changes(mon, t_s);
         if t_s < self.next_sample {
             return;
         }
@@ -248,7 +255,21 @@ impl Reader {
             );
         }
         self.last_bus = b;
-        if let Some(roles) = self.roles.take() {
+        if let Some(roles) = self.roles {
+            for (k, id) in NUMERIC.iter().enumerate() {
+                if let Some((_, Some(v))) = role_text(&roles, mon, *id) {
+                    let h = &mut self.history[k];
+                    if h.len() == HISTORY {
+                        h.pop_front();
+                    }
+                    h.push_back(v);
+                }
+            }
+        }
+    }
+
+    fn coded_changes(&mut self, mon: &Monitor, t_s: f64) {
+        if let Some(roles) = self.roles {
             for (k, id) in CODED.iter().enumerate() {
                 if let Some((text, _)) = role_text(&roles, mon, *id) {
                     let name = ROLES.iter().find(|r| r.id == *id).map_or("?", |r| r.name);
@@ -270,16 +291,6 @@ impl Reader {
                     }
                 }
             }
-            for (k, id) in NUMERIC.iter().enumerate() {
-                if let Some((_, Some(v))) = role_text(&roles, mon, *id) {
-                    let h = &mut self.history[k];
-                    if h.len() == HISTORY {
-                        h.pop_front();
-                    }
-                    h.push_back(v);
-                }
-            }
-            self.roles = Some(roles);
         }
     }
 
@@ -309,7 +320,7 @@ impl Reader {
             .map(|i| {
                 let m = &self.db.messages[i];
                 let c = *mon.counts(i);
-                let recent_errors = c.rejected() > self.last[i].rejected();
+                let recent_errors = c.rejected() > self.snap_rejected[i];
                 let state = if !mon.usable(i, t_s) {
                     "LOST"
                 } else if recent_errors {
@@ -350,6 +361,9 @@ impl Reader {
                 }
             })
             .collect();
+        for i in 0..n {
+            self.snap_rejected[i] = mon.counts(i).rejected();
+        }
         let roles = match &self.roles {
             None => Vec::new(),
             Some(r) => ROLES
@@ -616,13 +630,25 @@ pub fn read(
     mut reader: Reader,
     tx: SyncSender<Snap>,
     stop: Arc<AtomicBool>,
+    duration_s: Option<f64>,
     final_json: impl Fn(&Monitor, f64, &Source) -> Value,
 ) -> anyhow::Result<Value> {
+    /// Stops the display on every way out of the reader (an error, a panic).
+    struct StopOnDrop(Arc<AtomicBool>);
+    impl Drop for StopOnDrop {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+    let _guard = StopOnDrop(stop.clone());
+    let wall0 = Instant::now();
     let mut next_snap = Instant::now();
     let label = src.label();
     let mut ended = false;
     loop {
-        if stop.load(Ordering::Relaxed) {
+        if stop.load(Ordering::Relaxed)
+            || duration_s.is_some_and(|d| wall0.elapsed().as_secs_f64() >= d)
+        {
             break;
         }
         if !ended {
@@ -681,8 +707,13 @@ pub fn display(rx: Receiver<Snap>, stop: Arc<AtomicBool>) -> anyhow::Result<()> 
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            while let Ok(s) = rx.try_recv() {
-                snap = s;
+            loop {
+                match rx.try_recv() {
+                    Ok(s) => snap = s,
+                    Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                    // The reader ended (its error is reported after the terminal is restored).
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => return Ok(()),
+                }
             }
             let shown = view.paused.clone().unwrap_or_else(|| snap.clone());
             term.draw(|f| draw(f, &shown, &view))?;
@@ -710,7 +741,11 @@ pub fn display(rx: Receiver<Snap>, stop: Arc<AtomicBool>) -> anyhow::Result<()> 
                         }
                         continue;
                     }
+                    let ctrl_c = k.code == KeyCode::Char('c')
+                        && k.modifiers
+                            .contains(crossterm::event::KeyModifiers::CONTROL);
                     match k.code {
+                        _ if ctrl_c => return Ok(()),
                         KeyCode::Char('q') | KeyCode::Esc => return Ok(()),
                         KeyCode::Char('p') => {
                             view.paused = match view.paused {
@@ -741,6 +776,7 @@ pub fn run(
     db: &Database,
     roles: Option<Resolved>,
     stop: Arc<AtomicBool>,
+    duration_s: Option<f64>,
     final_json: impl Fn(&Monitor, f64, &Source) -> Value + Send + 'static,
 ) -> anyhow::Result<Value> {
     let (tx, rx) = sync_channel::<Snap>(1);
@@ -748,7 +784,7 @@ pub fn run(
     let rstop = stop.clone();
     let h = std::thread::Builder::new()
         .name("monitor-reader".into())
-        .spawn(move || read(src, mon, reader, tx, rstop, final_json))?;
+        .spawn(move || read(src, mon, reader, tx, rstop, duration_s, final_json))?;
     let shown = display(rx, stop.clone());
     stop.store(true, Ordering::Relaxed);
     let v = h

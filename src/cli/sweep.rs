@@ -196,7 +196,7 @@ fn plot(
         out.unwrap_or_else(|| base.join(format!("plot-{}.svg", y.replace(['/', '\\'], "_"))));
     let spec = PlotSpec { y, x, by, filter };
     sweep::plot::series(&r, &spec).map_err(UsageError)?;
-    sweep::plot::draw(&file, &r, &spec).map_err(anyhow::Error::msg)?;
+    sweep::plot::draw(&file, &r, &spec).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     out!("plot: {}", file.display())?;
     Ok(())
 }

@@ -72,10 +72,34 @@ struct AxisSpec {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RangeSpec {
+    from: Num,
+    to: Num,
+    steps: usize,
+    #[serde(default)]
+    log: bool,
+}
+
+/// A range's end: an integer range gives integers (seeds, counts) where its steps are whole.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(untagged)]
+enum Num {
+    Int(i64),
+    Float(f64),
+}
+
+impl Num {
+    fn f(self) -> f64 {
+        match self {
+            Num::Int(i) => i as f64,
+            Num::Float(x) => x,
+        }
+    }
+}
+
+struct RangeFloat {
     from: f64,
     to: f64,
     steps: usize,
-    #[serde(default)]
     log: bool,
 }
 
@@ -213,6 +237,14 @@ impl Grid {
                     if values.is_empty() {
                         return Err(err(at("values"), "an empty list".into()));
                     }
+                    if key == "faults" {
+                        if let Some(j) = values.iter().position(|v| !v.is_str()) {
+                            return Err(err(
+                                at(&format!("values[{j}]")),
+                                "a faults axis lists fault scenario files (strings)".into(),
+                            ));
+                        }
+                    }
                     let v: Result<Vec<Vec<String>>, GridError> = values
                         .iter()
                         .enumerate()
@@ -229,6 +261,20 @@ impl Grid {
                 }
                 (Some(key), None, Some(r), None) => {
                     check_key(key).map_err(|m| err(at("key"), m))?;
+                    let ints = match (r.from, r.to) {
+                        (Num::Int(a), Num::Int(b)) if !r.log && r.steps >= 2 => {
+                            let span = b.checked_sub(a);
+                            span.filter(|d| d % (r.steps as i64 - 1) == 0)
+                                .map(|d| (a, d / (r.steps as i64 - 1)))
+                        }
+                        _ => None,
+                    };
+                    let r = RangeFloat {
+                        from: r.from.f(),
+                        to: r.to.f(),
+                        steps: r.steps,
+                        log: r.log,
+                    };
                     if !(r.from.is_finite() && r.to.is_finite()) {
                         return Err(err(at("range"), "from and to must be finite".into()));
                     }
@@ -250,6 +296,9 @@ impl Grid {
                     let n = (r.steps - 1) as f64;
                     let values = (0..r.steps)
                         .map(|j| {
+                            if let Some((a, d)) = ints {
+                                return vec![(a + d * j as i64).to_string()];
+                            }
                             let x = if j == r.steps - 1 {
                                 r.to
                             } else if r.log {
@@ -411,6 +460,13 @@ mod tests {
         )
         .unwrap();
         assert_eq!(log.point(1)[0].1, "10.0");
+        // Integer ends with whole steps give integers (a seed, a count); otherwise floats.
+        let int = grid("[[axis]]\nkey = \"a\"\nrange = { from = 1, to = 7, steps = 4 }\n").unwrap();
+        assert_eq!(int.point(3)[0].1, "7");
+        assert_eq!(int.point(1)[0].1, "3");
+        let frac =
+            grid("[[axis]]\nkey = \"a\"\nrange = { from = 1, to = 2, steps = 3 }\n").unwrap();
+        assert_eq!(frac.point(1)[0].1, "1.5");
     }
 
     #[test]
@@ -452,6 +508,7 @@ mod tests {
             ("[[axis]]\nkey = \"a\"\nvalues = [1]\nrange = { from = 1, to = 2, steps = 2 }\n", "axis[0]"),
             ("[[axis]]\nkey = \"a\"\nrange = { from = 1, to = 2, steps = 4000 }\n[[axis]]\nkey = \"b\"\nrange = { from = 1, to = 2, steps = 4000 }\n", "axis[1]"),
             ("axis = 3\n", "axis"),
+            ("[[axis]]\nkey = \"faults\"\nvalues = [1]\n", "axis[0].values[0]"),
         ];
         for (text, key) in cases {
             match grid(text) {

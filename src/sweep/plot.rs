@@ -42,6 +42,7 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
     let mut out: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
     let mut others: BTreeMap<String, std::collections::BTreeSet<String>> = BTreeMap::new();
     let mut y_seen = false;
+    let mut matched = false;
     for row in &r.rows {
         let get = |k: &str| {
             row.params
@@ -49,13 +50,22 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
                 .find(|(p, _)| p == k)
                 .map(|(_, v)| v.as_str())
         };
+        // Numbers compare as numbers (33264 holds 33264.0), the rest as written in results.csv.
+        let same = |x: &str, v: &str| {
+            let x = param_field(x);
+            match (x.parse::<f64>(), v.parse::<f64>()) {
+                (Ok(a), Ok(b)) => a == b,
+                _ => x == v,
+            }
+        };
         if !p
             .filter
             .iter()
-            .all(|(k, v)| get(k).is_some_and(|x| param_field(x) == *v))
+            .all(|(k, v)| get(k).is_some_and(|x| same(x, v)))
         {
             continue;
         }
+        matched = true;
         for (k, v) in &row.params {
             if *k != p.x && Some(k) != p.by.as_ref() && !p.filter.iter().any(|(f, _)| f == k) {
                 others.entry(k.clone()).or_default().insert(v.clone());
@@ -82,6 +92,9 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
             "the rows also vary in `{k}` ({} values): hold it with --where {k}=VALUE or plot it with --by",
             v.len()
         ));
+    }
+    if !matched {
+        return Err("no row matches the --where values (as results.csv writes them)".into());
     }
     if !y_seen {
         return Err(format!(

@@ -308,6 +308,11 @@ fn grid_from_json(v: &serde_json::Value) -> Result<Grid, String> {
     if g.axes.is_empty() || g.axes.iter().any(|a| a.values.is_empty()) {
         return Err("grid: an axis without values".into());
     }
+    g.axes
+        .iter()
+        .try_fold(1usize, |n, a| n.checked_mul(a.values.len()))
+        .filter(|&n| n <= super::grid::MAX_POINTS)
+        .ok_or_else(|| format!("grid: more than {} points", super::grid::MAX_POINTS))?;
     Ok(Grid {
         axes: g
             .axes

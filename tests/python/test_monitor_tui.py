@@ -82,6 +82,10 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
     assert text.strip().endswith("EXIT 0"), text[-500:]
     final = json.loads([l for l in text.splitlines() if l.startswith("{")][-1])
     assert final["final"] is True and final["frames_sent"] == 0
+    # Its rates: the means since the first frame (3 s of log).
+    for m in final["messages"]:
+        if m["message"] in DBC_HZ:
+            assert abs(m["rate_hz"] / DBC_HZ[m["message"]] - 1) < 0.05, m
     got = {m["message"]: m["received"] for m in final["messages"]}
     ids = {m["message"]: "%03X" % m["id"] for m in final["messages"]}
     for name, n in got.items():
@@ -95,6 +99,15 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
 
 
 def test_a_bad_log_is_refused_naming_the_line(bsg_hil, root, tmp_path):
+    for bad in ("(nan) vcan0 110#00\n", "(inf) vcan0 110#00\n", "(1e30) vcan0 110#00\n"):
+        log = tmp_path / "bad.log"
+        log.write_text(bad)
+        p = subprocess.run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log", str(log)],
+                           cwd=root, capture_output=True, text=True)
+        assert p.returncode == 2 and "bad.log:1" in p.stderr and "finite time" in p.stderr, (bad, p.stderr)
+    p = subprocess.run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log", str(log),
+                        "--speed", "1e-300"], cwd=root, capture_output=True, text=True)
+    assert p.returncode == 2 and "--speed" in p.stderr, p.stderr
     log = tmp_path / "bad.log"
     log.write_text("(0.000) vcan0 110#00\n(0.001) vcan0 11G#00\n")
     p = subprocess.run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log", str(log)],
@@ -103,7 +116,7 @@ def test_a_bad_log_is_refused_naming_the_line(bsg_hil, root, tmp_path):
     log.write_text("110#00\n")
     p = subprocess.run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log", str(log)],
                        cwd=root, capture_output=True, text=True)
-    assert p.returncode == 2 and "without a time" in p.stderr, p.stderr
+    assert p.returncode == 2 and "without a finite time" in p.stderr, p.stderr
 
 
 def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
@@ -118,6 +131,12 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     assert p.returncode == 0, p.stderr
     lines = [json.loads(l) for l in p.stdout.splitlines()]
     assert lines[-1]["final"] and len(lines) >= 4
+    # One report per period of bus time, rates over the time each covers.
+    ts = [l["t_s"] for l in lines[:-1]]
+    assert all(b - a > 0.1 for a, b in zip(ts, ts[1:])), ts
+    for l in lines[1:]:
+        inv = [m for m in l["messages"] if m["message"] == "INV_Status"][0]
+        assert abs(inv["rate_hz"] / 1000 - 1) < 0.05, (l["t_s"], inv["rate_hz"])
     inv = [m for m in lines[-1]["messages"] if m["message"] == "INV_Status"][0]
     assert inv["received"] == sum(1 for l in (run / "candump.log").read_text().splitlines() if " 110#" in l)
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
