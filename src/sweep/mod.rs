@@ -117,9 +117,11 @@ fn faults_path(spec: &SweepSpec, literal: &str) -> PathBuf {
 /// Loads every point of the shard (refusing the first that does not load, before anything runs).
 fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, SweepError> {
     let n = spec.grid.len();
-    spec.shard
-        .points(n)
-        .map(|index| {
+    let points: Vec<usize> = spec.shard.points(n).collect();
+    // In parallel (on the caller's pool); the error reported is the lowest point's.
+    let all: Vec<Result<Prepared, SweepError>> = points
+        .par_iter()
+        .map(|&index| {
             let params = spec.grid.point(index);
             let mut set = spec.base_set.clone();
             set.extend(set_list(&params));
@@ -158,7 +160,8 @@ fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, SweepError> {
                 faults,
             })
         })
-        .collect()
+        .collect();
+    all.into_iter().collect()
 }
 
 fn run_point(p: &Prepared) -> Result<Row, SweepError> {
@@ -216,12 +219,12 @@ pub struct Outcome {
 /// Runs the shard of `spec` on `jobs` threads. Every point's scenario is loaded first (an error
 /// stops the sweep before any run); a run that fails stops it with the errors of all that failed.
 pub fn run(spec: &SweepSpec, jobs: usize) -> Result<Outcome, Vec<SweepError>> {
-    let prepared = prepare(spec).map_err(|e| vec![e])?;
     let jobs = jobs.max(1);
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
         .map_err(|e| vec![SweepError::Threads(e.to_string())])?;
+    let prepared = pool.install(|| prepare(spec)).map_err(|e| vec![e])?;
     let t0 = std::time::Instant::now();
     let rows: Vec<Result<Row, SweepError>> =
         pool.install(|| prepared.par_iter().map(run_point).collect());

@@ -148,8 +148,8 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
 def test_the_tui_on_the_running_bench(bsg_hil, root, tmp_path, session):
     """The bench in the VM (ECU on vcan0, plant on vcan1, the python-can gateway between them
     applying burst-drop-speed: 20 ms without inverter status), the monitor's TUI on vcan0: the
-    messages at their rates while the bench runs, the timeout and the ECU's safe state and re-arm
-    as events; on quit its counts equal the bench recorder's of vcan0 exactly, and the ECU's report of
+    messages at their rates while the bench runs, the timeout, the ECU's safe state and its re-arm
+    (off -> fault-reset -> standby) as events; on quit its counts equal the bench recorder's of vcan0 exactly, and the ECU's report of
 what it received but for the frames after its loop ended (at most 2)."""
     import os
     import signal
@@ -187,7 +187,9 @@ what it received but for the frames after its loop ended (at most 2)."""
         assert abs(float(m.group(1)) / hz - 1) < 0.05, (name, m.group(1), hz, s)
     # The events while it ran (the bench's end times every message out later).
     assert "timeout: INV_Status" in s, s
-    assert "inverter_mode: torque -> off (ECU safe state or shutdown)" in s and "inverter_mode: off -> standby" in s, s
+    # The safe state, then the tester's re-arm: the ECU's one-cycle fault-reset is seen too.
+    assert "inverter_mode: torque -> off (ECU safe state or shutdown)" in s, s
+    assert "inverter_mode: off -> fault-reset" in s and "inverter_mode: fault-reset -> standby" in s, s
     tmux("send-keys", "-t", session, "q")
     end = time.monotonic() + 10
     while "EXIT" not in (final.read_text() if final.exists() else "") and time.monotonic() < end:
