@@ -5,16 +5,86 @@ The bus: `BSG_HIL_BUS` if set (`udp:GROUP:PORT`, python-can's udp_multicast: nat
 host), else the SocketCAN interface `BSG_HIL_VCAN` (inside tools/vcan-vm). Tests marked `bus` run
 on either; tests marked `vcan` need SocketCAN itself (can-utils, kernel timestamps under the VM's
 deterministic clock, the gateway) and skip without it.
+
+Waiting on a process: `run`, `wait` and `communicate` below, not subprocess's own timeouts. In
+tools/vcan-vm the guest's clock is virtual (QEMU `-icount sleep=off`): while every guest process
+waits on host file I/O (the guest's files are the host's, over 9p), QEMU jumps the guest clock to
+the next timer, so a guest-time timeout can expire with almost no time having passed (measured:
+three Python starts took 36 s on the host and 1564 s on the guest clock). There the timeouts are
+measured on the host's clock instead (the modification time of a file written on the shared
+`target/` mount); natively they are subprocess's.
 """
 
 import os
 import pathlib
 import subprocess
+import time
 
 import can
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+IN_VM = bool(os.environ.get("BSG_HIL_IN_VM"))
+_HOST_CLOCK = ROOT / "target" / "vm" / "host-clock"
+
+
+def host_now() -> float:
+    """Seconds on the host's clock: in the VM the mtime the host gives a file written on the shared
+    target/ mount, natively time.time()."""
+    if not IN_VM:
+        return time.time()
+    _HOST_CLOCK.parent.mkdir(parents=True, exist_ok=True)
+    _HOST_CLOCK.write_text("t")
+    return _HOST_CLOCK.stat().st_mtime
+
+
+def communicate(p: subprocess.Popen, timeout: float, input=None):
+    """p.communicate with a timeout in host seconds; on expiry the process is killed and
+    TimeoutExpired raised, as subprocess.run does."""
+    if not IN_VM:
+        try:
+            return p.communicate(input, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+            raise
+    end = host_now() + timeout
+    while True:
+        try:
+            return p.communicate(input, timeout=1.0)
+        except subprocess.TimeoutExpired:
+            input = None  # communicate keeps what it has not written yet, and all output read
+            if host_now() > end:
+                p.kill()
+                p.communicate()
+                raise subprocess.TimeoutExpired(p.args, timeout) from None
+
+
+def wait(p: subprocess.Popen, timeout: float) -> int:
+    """p.wait with a timeout in host seconds (the process is left running on expiry, as p.wait)."""
+    if not IN_VM:
+        return p.wait(timeout=timeout)
+    end = host_now() + timeout
+    while True:
+        try:
+            return p.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            if host_now() > end:
+                raise subprocess.TimeoutExpired(p.args, timeout) from None
+
+
+def run(args, timeout: float, check: bool = False, capture_output: bool = False, input=None, **kw):
+    """subprocess.run with its timeout in host seconds."""
+    if capture_output:
+        kw["stdout"] = kw["stderr"] = subprocess.PIPE
+    if input is not None:
+        kw["stdin"] = subprocess.PIPE
+    with subprocess.Popen(args, **kw) as p:
+        out, err = communicate(p, timeout, input)
+    cp = subprocess.CompletedProcess(p.args, p.returncode, out, err)
+    if check:
+        cp.check_returncode()
+    return cp
 
 
 @pytest.fixture(scope="session")
@@ -67,4 +137,4 @@ def bus():
 
 @pytest.fixture(scope="session")
 def in_vm() -> bool:
-    return bool(os.environ.get("BSG_HIL_IN_VM"))
+    return IN_VM

@@ -17,7 +17,7 @@ import time
 import cantools
 import can
 
-from conftest import python_can_bus
+from conftest import python_can_bus, run
 from bsghil_tools import e2e
 import pytest
 
@@ -52,8 +52,8 @@ def test_a_python_can_peer_sees_every_frame_and_its_command_reaches_the_ecu(bsg_
     th = threading.Thread(target=listen)
     th.start()
     try:
-        p = subprocess.run([str(bsg_hil), "bench", "config/engine-start.toml", "--iface", bus, "--out", str(out)],
-                           cwd=root, capture_output=True, text=True, timeout=600)
+        p = run([str(bsg_hil), "bench", "config/engine-start.toml", "--iface", bus, "--out", str(out)],
+                cwd=root, capture_output=True, text=True, timeout=600)
     finally:
         time.sleep(0.3)
         stop.set()

@@ -17,6 +17,7 @@ import time
 
 import cantools
 import pytest
+from conftest import communicate, host_now, run
 
 IFACE = os.environ.get("BSG_HIL_VCAN", "")
 
@@ -37,7 +38,7 @@ CYCLE_S = 0.001
 def run_bench(bsg_hil, root, out, *extra, bus=None):
     out = root / "target" / "can-tests" / out
     shutil.rmtree(out, ignore_errors=True)
-    p = subprocess.run(
+    p = run(
         [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", bus or IFACE, "--out", str(out), *extra],
         cwd=root, capture_output=True, text=True, timeout=600,
     )
@@ -94,7 +95,7 @@ def test_launch_over_can_matches_the_offline_run(bsg_hil, root):
     frames; the 10 -> 80 km/h time must agree with the offline run within 5 %."""
     out = root / "target" / "can-tests" / "launch"
     shutil.rmtree(out, ignore_errors=True)
-    p = subprocess.run(
+    p = run(
         [str(bsg_hil), "bench", "config/launch.toml", "--iface", IFACE, "--out", str(out),
          "--set", "scenario.duration_s=22"],
         cwd=root, capture_output=True, text=True, timeout=900,
@@ -196,7 +197,7 @@ def test_can_utils_see_replay_and_decode_the_bench_log(bsg_hil, root):
     with open(replayed, "w") as f:
         dump = subprocess.Popen(["candump", "-L", other], stdout=f)
         time.sleep(0.2)
-        subprocess.run(["canplayer", "-I", str(out / "candump.log"), f"{other}={IFACE}"], check=True, timeout=120)
+        run(["canplayer", "-I", str(out / "candump.log"), f"{other}={IFACE}"], check=True, timeout=120)
         time.sleep(0.2)
         dump.terminate()
         dump.wait()
@@ -226,11 +227,11 @@ def test_a_signal_gives_the_safe_state_a_final_report_and_exit_0(bsg_hil, root, 
     )
     # Signal once the loop has run a while (its trace has rows): start-up under emulation is slow.
     trace = out / "ecu-trace.csv"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not trace.exists() or len(trace.read_text().splitlines()) < 200):
+    deadline = host_now() + 120
+    while host_now() < deadline and (not trace.exists() or len(trace.read_text().splitlines()) < 200):
         time.sleep(0.1)
     p.send_signal(sig)
-    _, err = p.communicate(timeout=60)
+    _, err = communicate(p, 60)
     assert p.returncode == 0, err
     rep = json.loads((out / "ecu-report.json").read_text())
     assert rep["exit"] == "signal" and rep["timing"]["cycles"] > 100

@@ -22,6 +22,7 @@ import sys
 
 import cantools
 import pytest
+from conftest import communicate, run, wait
 
 IFACE_A = os.environ.get("BSG_HIL_VCAN", "")
 IFACE_B = "vcan1"
@@ -59,13 +60,13 @@ def run_scenario(bsg_hil, root, name, bench_args=(), secoc=False):
         cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
-    bench = subprocess.run(
+    bench = run(
         [str(bsg_hil), "bench", config, "--iface", IFACE_A, "--plant-iface", IFACE_B,
          "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", *bench_args],
         cwd=root, capture_output=True, text=True, timeout=600,
     )
     gw.send_signal(signal.SIGINT)
-    gw.wait(timeout=30)
+    wait(gw, 30)
     assert bench.returncode == 0, bench.stdout + bench.stderr
     # A gateway that failed mid-run voids the run: its faults did not all happen.
     assert gw.returncode == 0, gw.stderr.read()
@@ -466,8 +467,8 @@ def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
     for p in (ecu, rep):
         p.stdin.write(f"{start_ns}\n")
         p.stdin.flush()
-    assert ecu.wait(timeout=300) == 0
-    _, err = rep.communicate(timeout=60)
+    assert wait(ecu, 300) == 0
+    _, err = communicate(rep, 60)
     summary = json.loads(err.strip().splitlines()[-1])
     new = json.loads((out / "ecu-report.json").read_text())
     assert new["node"]["safe_entries"] == 1 and new["node"]["safe_reason"] == "feedback-lost"
@@ -507,8 +508,8 @@ def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
 
 def test_gateway_latency_and_throughput_against_a_direct_path(root):
     out = root / "target" / "can-tests" / "faults" / "gwbench.json"
-    p = subprocess.run([sys.executable, "-m", "bsghil_tools.gwbench", "--a", IFACE_A, "--b", IFACE_B,
-                        "--duration-s", "2", "--json", str(out)], cwd=root, capture_output=True, text=True, timeout=600)
+    p = run([sys.executable, "-m", "bsghil_tools.gwbench", "--a", IFACE_A, "--b", IFACE_B,
+             "--duration-s", "2", "--json", str(out)], cwd=root, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stdout + p.stderr
     print("\n" + p.stdout)
     res = json.loads(out.read_text())
@@ -559,8 +560,8 @@ def test_offline_and_vm_agree_on_every_shared_scenario(runs, bsg_hil, root):
         r = runs(name, *args, secoc=secoc)
         config = "config/engine-start-secoc.toml" if secoc else "config/engine-start.toml"
         out = root / "target" / "can-tests" / "offline" / (name + ("-secoc" if secoc else ""))
-        p = subprocess.run([str(bsg_hil), "sim", config, "--faults", f"tests/faults/{name}.toml",
-                            "--out", str(out), *args], cwd=root, capture_output=True, text=True, timeout=300)
+        p = run([str(bsg_hil), "sim", config, "--faults", f"tests/faults/{name}.toml",
+                 "--out", str(out), *args], cwd=root, capture_output=True, text=True, timeout=300)
         assert p.returncode == 0, p.stdout + p.stderr
         off = json.loads((out / "summary.json").read_text())["bus"]
         acc = json.loads((out / "faults-account.json").read_text())

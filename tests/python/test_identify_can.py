@@ -8,6 +8,7 @@ import shutil
 import subprocess
 
 import pytest
+from conftest import run
 
 IFACE = os.environ.get("BSG_HIL_VCAN", "")
 pytestmark = [
@@ -20,18 +21,18 @@ pytestmark = [
 def test_identification_over_can_agrees_with_the_offline_one(bsg_hil, root):
     out = root / "target" / "can-tests" / "identify"
     shutil.rmtree(out, ignore_errors=True)
-    bench = subprocess.run([str(bsg_hil), "bench", "config/identify.toml", "--iface", IFACE, "--out", str(out / "run")],
-                           cwd=root, capture_output=True, text=True, timeout=900)
+    bench = run([str(bsg_hil), "bench", "config/identify.toml", "--iface", IFACE, "--out", str(out / "run")],
+                cwd=root, capture_output=True, text=True, timeout=900)
     assert bench.returncode == 0, bench.stdout + bench.stderr
     ecu = json.loads((out / "run" / "ecu-report.json").read_text())
     if ecu["node"]["safe_entries"] > 0 and ecu["timing"]["missed_deadlines"] > 0:
         pytest.skip(f"the VM stalled ({ecu['timing']['missed_deadlines']} missed deadlines) and the ECU lost its "
                     "feedback: no idle to identify at (a stall, not the identification)")
-    p = subprocess.run([str(bsg_hil), "identify", "config/identify.toml", "--from-run", str(out / "run"),
-                        "--out", str(out / "can")], cwd=root, capture_output=True, text=True, timeout=300)
+    p = run([str(bsg_hil), "identify", "config/identify.toml", "--from-run", str(out / "run"),
+             "--out", str(out / "can")], cwd=root, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
-    q = subprocess.run([str(bsg_hil), "identify", "config/identify.toml", "--out", str(out / "offline")],
-                       cwd=root, capture_output=True, text=True, timeout=300)
+    q = run([str(bsg_hil), "identify", "config/identify.toml", "--out", str(out / "offline")],
+            cwd=root, capture_output=True, text=True, timeout=300)
     assert q.returncode == 0, q.stdout + q.stderr
     can_id = json.loads((out / "can" / "identify.json").read_text())
     off = json.loads((out / "offline" / "identify.json").read_text())

@@ -14,6 +14,7 @@ import time
 import uuid
 
 import pytest
+from conftest import communicate, host_now, run, wait
 
 DBC_HZ = {"ECU_TorqueReq": 1000, "ECU_EngineCmd": 100, "INV_Status": 1000, "ENG_Status": 100,
           "VEH_Status": 50, "DRV_Input": 50, "INV_Power": 100}
@@ -28,8 +29,8 @@ def screen(name):
 
 
 def wait_for(name, text, timeout=30.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    end = host_now() + timeout
+    while host_now() < end:
         s = screen(name)
         if text in s:
             return s
@@ -47,11 +48,11 @@ def session():
 
 
 def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
-    run = tmp_path / "run"
+    run_dir = tmp_path / "run"
     subprocess.run([str(bsg_hil), "sim", "config/engine-start.toml", "--set", "scenario.duration_s=3", "--bus-log",
-                    "--faults", "tests/faults/burst-drop-speed.toml", "--out", str(run)],
+                    "--faults", "tests/faults/burst-drop-speed.toml", "--out", str(run_dir)],
                    cwd=root, check=True, capture_output=True)
-    log = run / "candump.log"
+    log = run_dir / "candump.log"
     by_id = collections.Counter(line.split()[2].split("#")[0] for line in log.read_text().splitlines())
     out = tmp_path / "final.json"
     cmd = (f"cd {root} && {bsg_hil} monitor --tui --config config/engine-start.toml --log {log} --speed 2"
@@ -75,8 +76,8 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
     tmux("send-keys", "-t", session, "p")
     wait_for(session, "[PAUSED]")
     tmux("send-keys", "-t", session, "q")
-    end = time.monotonic() + 10
-    while "EXIT" not in (out.read_text() if out.exists() else "") and time.monotonic() < end:
+    end = host_now() + 10
+    while "EXIT" not in (out.read_text() if out.exists() else "") and host_now() < end:
         time.sleep(0.1)
     text = out.read_text()
     assert text.strip().endswith("EXIT 0"), text[-500:]
@@ -91,7 +92,7 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
     for name, n in got.items():
         assert n == by_id[ids[name]], (name, n, by_id[ids[name]])
     # ... and equal the receiving nodes' reports of the same run.
-    bus = json.loads((run / "summary.json").read_text())["bus"]
+    bus = json.loads((run_dir / "summary.json").read_text())["bus"]
     for side in ("ecu", "plant"):
         for rx in bus[side]["rx"]:
             assert got[rx["message"]] == rx["counts"]["received"], (side, rx["message"])
@@ -122,12 +123,12 @@ def test_a_bad_log_is_refused_naming_the_line(bsg_hil, root, tmp_path):
 def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     """Without --tui: the same monitor over the log as fast as it reads, a JSON line per period and
     the final one."""
-    run = tmp_path / "run"
-    subprocess.run([str(bsg_hil), "sim", "config/engine-start.toml", "--bus-log", "--out", str(run)],
+    run_dir = tmp_path / "run"
+    subprocess.run([str(bsg_hil), "sim", "config/engine-start.toml", "--bus-log", "--out", str(run_dir)],
                    cwd=root, check=True, capture_output=True)
-    p = subprocess.run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log",
-                        str(run / "candump.log"), "--speed", "0", "--period-s", "0.2", "--quiet"],
-                       cwd=root, capture_output=True, text=True, timeout=60)
+    p = run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log",
+             str(run_dir / "candump.log"), "--speed", "0", "--period-s", "0.2", "--quiet"],
+            cwd=root, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     lines = [json.loads(l) for l in p.stdout.splitlines()]
     assert lines[-1]["final"] and len(lines) >= 4
@@ -138,7 +139,7 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
         inv = [m for m in l["messages"] if m["message"] == "INV_Status"][0]
         assert abs(inv["rate_hz"] / 1000 - 1) < 0.05, (l["t_s"], inv["rate_hz"])
     inv = [m for m in lines[-1]["messages"] if m["message"] == "INV_Status"][0]
-    assert inv["received"] == sum(1 for l in (run / "candump.log").read_text().splitlines() if " 110#" in l)
+    assert inv["received"] == sum(1 for l in (run_dir / "candump.log").read_text().splitlines() if " 110#" in l)
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
 
 
@@ -177,9 +178,9 @@ what it received but for the frames after its loop ended (at most 2)."""
         time.sleep(1.5)  # a full second of rate window inside the run
         s = screen(session)
     finally:
-        b_out, b_err = bench.communicate(timeout=600)
+        b_out, b_err = communicate(bench, 600)
         gw.send_signal(signal.SIGINT)
-        gw.wait(timeout=30)
+        wait(gw, 30)
     assert bench.returncode == 0, b_out + b_err
     for name, hz in DBC_HZ.items():
         m = re.search(rf"^│\S+\s+{name}\s+([0-9.]+)\s+([0-9.]+)", s, re.M)
@@ -191,8 +192,8 @@ what it received but for the frames after its loop ended (at most 2)."""
     assert "inverter_mode: torque -> off (ECU safe state or shutdown)" in s, s
     assert "inverter_mode: off -> fault-reset" in s and "inverter_mode: fault-reset -> standby" in s, s
     tmux("send-keys", "-t", session, "q")
-    end = time.monotonic() + 10
-    while "EXIT" not in (final.read_text() if final.exists() else "") and time.monotonic() < end:
+    end = host_now() + 10
+    while "EXIT" not in (final.read_text() if final.exists() else "") and host_now() < end:
         time.sleep(0.1)
     text = final.read_text()
     assert text.strip().endswith("EXIT 0"), text[-500:]

@@ -18,6 +18,7 @@ import time
 
 import cantools
 import pytest
+from conftest import communicate, run
 
 CAN = os.environ.get("BSG_HIL_CAN", "").split()
 pytestmark = [
@@ -41,8 +42,8 @@ def vendor_checksum_ok(data: bytes) -> bool:
 def bench(bsg_hil, root, name, *extra):
     out = root / "target" / "can-tests" / name
     shutil.rmtree(out, ignore_errors=True)
-    p = subprocess.run([str(bsg_hil), "bench", CFG, "--iface", "can0", "--plant-iface", "can1", "--record", "can0",
-                        "--out", str(out), *extra], cwd=root, capture_output=True, text=True, timeout=900)
+    p = run([str(bsg_hil), "bench", CFG, "--iface", "can0", "--plant-iface", "can1", "--record", "can0",
+             "--out", str(out), *extra], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stdout + p.stderr
     return out
 
@@ -73,7 +74,7 @@ def test_the_vendor_inverter_over_can0_can1_with_the_monitor_listening(bsg_hil, 
     finally:
         time.sleep(0.5)
         mon.send_signal(signal.SIGINT)
-        mon_out, mon_err = mon.communicate(timeout=120)
+        mon_out, mon_err = communicate(mon, 120)
     s = json.loads((out / "summary.json").read_text())
     ecu = json.loads((out / "ecu-report.json").read_text())
     plant = json.loads((out / "plant-report.json").read_text())

@@ -63,6 +63,20 @@ class Receiver(threading.Thread):
         self.bus.shutdown()
 
 
+def stop(proc, kill_after_s=None):
+    """Ends a helper process: SIGTERM, then, with ``kill_after_s``, SIGKILL if it has not ended by
+    then. Only for a helper whose exit reports nothing the benchmark counts (the gateway: the
+    receivers count its frames); candump is waited for, as a kill would lose its buffered lines.
+    (In tools/vcan-vm a guest-time timeout can expire early while the guest waits on host file
+    I/O, see tests/python/conftest.py: a kill there is early, never wrong.)"""
+    proc.terminate()
+    try:
+        proc.wait(timeout=kill_after_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def pct(xs, q):
     return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else float("nan")
 
@@ -125,8 +139,7 @@ def blast(tx_channel, rx_channel, n, seq0, rate_hz):
     time.sleep(0.5)
     tx.shutdown()
     if dump:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop(proc)
         out.close()
         ts = []
         for line in open(path).read().splitlines():
@@ -169,8 +182,7 @@ def main(argv=None):
             return 1
         via = run_path(a.a, a.b, events, 10_000_000)
         via_steps = [blast(a.a, a.b, n_of(r), 30_000_000 + 1_000_000 * i, r) for i, r in enumerate(rates)]
-        gw.terminate()
-        gw.wait(timeout=10)
+        stop(gw, kill_after_s=10)
     direct_steps = [blast(a.a, a.a, n_of(r), 20_000_000 + 1_000_000 * i, r) for i, r in enumerate(rates)]
     res = {"design_rate_hz": round(rate_hz, 1), "frames": direct[0],
            "direct": {"p50_us": round(pct(direct[1], 0.5), 1), "p99_us": round(pct(direct[1], 0.99), 1), "lost": direct[2]},
@@ -190,6 +202,7 @@ def main(argv=None):
         print(f"{t['offered_fps']:>17} {t['frames']:>7} {t['direct_lost']:>12} {t['gateway_lost']:>13}")
     print(f"added by the gateway: p50 {res['added_p50_us']} us, p99 {res['added_p99_us']} us")
     if a.json:
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)
     return 0
