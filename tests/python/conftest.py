@@ -11,37 +11,27 @@ tools/vcan-vm the guest's clock is virtual (QEMU `-icount sleep=off`): while eve
 waits on host file I/O (the guest's files are the host's, over 9p), QEMU jumps the guest clock to
 the next timer, so a guest-time timeout can expire with almost no time having passed (measured:
 three Python starts took 36 s on the host and 1564 s on the guest clock). There the timeouts are
-measured on the host's clock instead (the modification time of a file written on the shared
-`target/` mount); natively they are subprocess's.
+measured on the host's clock instead (bsghil_tools.hostclock); natively they are subprocess's.
 """
 
 import os
 import pathlib
 import subprocess
-import time
 
 import can
 import pytest
+from bsghil_tools import hostclock
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 IN_VM = bool(os.environ.get("BSG_HIL_IN_VM"))
-_HOST_CLOCK = ROOT / "target" / "vm" / "host-clock"
-
-
-def host_now() -> float:
-    """Seconds on the host's clock: in the VM the mtime the host gives a file written on the shared
-    target/ mount, natively time.time()."""
-    if not IN_VM:
-        return time.time()
-    _HOST_CLOCK.parent.mkdir(parents=True, exist_ok=True)
-    _HOST_CLOCK.write_text("t")
-    return _HOST_CLOCK.stat().st_mtime
+host_now = hostclock.now
+_HOST_TIMED = bool(os.environ.get("BSG_HIL_HOST_CLOCK"))  # set by tools/vcan-vm
 
 
 def communicate(p: subprocess.Popen, timeout: float, input=None):
     """p.communicate with a timeout in host seconds; on expiry the process is killed and
     TimeoutExpired raised, as subprocess.run does."""
-    if not IN_VM:
+    if not _HOST_TIMED:
         try:
             return p.communicate(input, timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -62,7 +52,7 @@ def communicate(p: subprocess.Popen, timeout: float, input=None):
 
 def wait(p: subprocess.Popen, timeout: float) -> int:
     """p.wait with a timeout in host seconds (the process is left running on expiry, as p.wait)."""
-    if not IN_VM:
+    if not _HOST_TIMED:
         return p.wait(timeout=timeout)
     end = host_now() + timeout
     while True:

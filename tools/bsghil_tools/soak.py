@@ -1,4 +1,5 @@
-"""Soak: ``bsg-hil bench`` in a loop for a number of minutes, with each run's exit, the peak
+"""Soak: ``bsg-hil bench`` in a loop for a number of minutes (of the host's clock, also inside
+tools/vcan-vm: bsghil_tools.hostclock), with each run's exit, the peak
 memory (RSS, from the processes' reports) and the missed deadlines of both processes.
 
     python -m bsghil_tools.soak --minutes 5 --bsg-hil target/release/bsg-hil \\
@@ -14,7 +15,8 @@ import pathlib
 import shutil
 import subprocess
 import sys
-import time
+
+from bsghil_tools import hostclock
 
 GROWTH = 1.10
 SLACK_KIB = 2048
@@ -22,9 +24,9 @@ SLACK_KIB = 2048
 
 def run_once(bsg_hil, scenario, out, extra):
     shutil.rmtree(out, ignore_errors=True)
-    t = time.monotonic()
+    t = hostclock.now()
     p = subprocess.run([bsg_hil, "bench", scenario, "--out", str(out), *extra], capture_output=True, text=True)
-    r = {"exit": p.returncode, "wall_s": round(time.monotonic() - t, 2)}
+    r = {"exit": p.returncode, "wall_s": round(hostclock.now() - t, 2)}
     for proc in ("plant", "ecu"):
         f = out / f"{proc}-report.json"
         if f.exists():
@@ -46,10 +48,10 @@ def main(argv=None):
     a = ap.parse_args(argv)
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    deadline = time.monotonic() + 60 * a.minutes
+    deadline = hostclock.now() + 60 * a.minutes  # minutes of host time, also in the VM
     runs, problems = [], []
     print(f"{'run':>4} {'exit':>4} {'wall s':>7} {'plant RSS MiB':>14} {'missed':>7} {'ecu RSS MiB':>12} {'missed':>7}", flush=True)
-    while time.monotonic() < deadline or not runs:
+    while hostclock.now() < deadline or not runs:
         r = run_once(a.bsg_hil, a.scenario, out / "run", a.extra)
         runs.append(r)
         p, e = r.get("plant", {}), r.get("ecu", {})
