@@ -273,40 +273,22 @@ fn a_run_repeats_exactly_from_its_seed() {
 fn a_small_random_campaign_accounts_for_every_rejection() {
     let (s, db) = scenario(&[]);
     let targets = campaign::targets(&s, s.ecu.tuning, &db).unwrap();
-    let r = campaign::campaign(
-        &s,
-        s.ecu.tuning,
-        &db,
-        &targets,
-        campaign::CampaignSpec {
+    let run = |shard| {
+        let spec = campaign::CampaignSpec {
             seed: 5,
             count: 120,
             max_faults: 2,
             jobs: 2,
-            shard: bsg_hil::sweep::grid::Shard::ALL,
-        },
-        &|_| {},
-    );
+            shard,
+        };
+        campaign::campaign(&s, s.ecu.tuning, &db, &targets, spec, &|_| {})
+    };
+    let r = run(bsg_hil::sweep::grid::Shard::ALL);
     assert_eq!(r.scenarios, 120);
     assert!(r.disagreements.is_empty(), "{:?}", r.disagreements);
     // Sharded as a sweep is: the shards run every scenario once, so their figures add up to
     // the whole campaign's.
-    let part = |index| {
-        campaign::campaign(
-            &s,
-            s.ecu.tuning,
-            &db,
-            &targets,
-            campaign::CampaignSpec {
-                seed: 5,
-                count: 120,
-                max_faults: 2,
-                jobs: 2,
-                shard: bsg_hil::sweep::grid::Shard { index, count: 3 },
-            },
-            &|_| {},
-        )
-    };
+    let part = |index| run(bsg_hil::sweep::grid::Shard { index, count: 3 });
     let shards = [part(1), part(2), part(3)];
     assert_eq!(shards.iter().map(|x| x.scenarios).sum::<u64>(), 120);
     assert_eq!(shards.iter().map(|x| x.events).sum::<u64>(), r.events);

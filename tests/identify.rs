@@ -71,6 +71,25 @@ fn the_nominal_belt_and_the_tunings_from_it() {
     assert!(id.fit.rms_residual < 1.0, "{}", id.fit.rms_residual);
 }
 
+/// `--set` keys for a plant whose belt stiffness is `f` × nominal (damping (2 − f) ×) while the
+/// ECU assumes the nominal belt, identified with `signal`. A sweep visits each frequency once, a
+/// fifth of the multisine's energy per bin: the chirp is offered at 20 s (README "Identifying
+/// the belt").
+fn belt_off(signal: &str, f: f64) -> Vec<String> {
+    let mut set = vec![
+        format!("ecu.identify.signal={signal}"),
+        format!("belt.stiffness_n_m={}", K_L * f),
+        format!("belt.damping_n_s_m={}", D_L * (2.0 - f)),
+        format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
+        format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
+    ];
+    if signal == "chirp" {
+        set.push("ecu.identify.duration_s=20".into());
+        set.push("scenario.duration_s=22".into());
+    }
+    set
+}
+
 #[test]
 fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
@@ -80,19 +99,7 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // second order sits on its mode (the next test identifies it clear of it).
     for signal in ["multisine", "chirp", "prbs"] {
         for f in [0.7, 1.3] {
-            let mut set = vec![
-                format!("ecu.identify.signal={signal}"),
-                format!("belt.stiffness_n_m={}", K_L * f),
-                format!("belt.damping_n_s_m={}", D_L * (2.0 - f)),
-                format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
-                format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
-            ];
-            if signal == "chirp" {
-                // A sweep visits each frequency once, a fifth of the multisine's energy per
-                // bin: the chirp is offered at 20 s (README "Identifying the belt").
-                set.push("ecu.identify.duration_s=20".into());
-                set.push("scenario.duration_s=22".into());
-            }
+            let set = belt_off(signal, f);
             let (s, id) = identify(&set);
             let (o0, o02) = truth(&s);
             let what = format!(
@@ -138,18 +145,8 @@ fn the_stiffer_belt_identified_at_an_idle_clear_of_the_second_order() {
     // chirp (20 s, as offered) holds Ω0 and Ω02; its damping is not yet within 20 % (+53 %
     // measured here: README "Identifying the belt", not yet).
     for signal in ["multisine", "chirp", "prbs"] {
-        let mut set = vec![
-            format!("ecu.identify.signal={signal}"),
-            format!("belt.stiffness_n_m={}", K_L * 1.3),
-            format!("belt.damping_n_s_m={}", D_L * 0.7),
-            format!("ecu.assumed.belt_stiffness_n_m={K_L}"),
-            format!("ecu.assumed.belt_damping_n_s_m={D_L}"),
-            "engine.idle_speed_rpm=1000".into(),
-        ];
-        if signal == "chirp" {
-            set.push("ecu.identify.duration_s=20".into());
-            set.push("scenario.duration_s=22".into());
-        }
+        let mut set = belt_off(signal, 1.3);
+        set.push("engine.idle_speed_rpm=1000".into());
         let (s, id) = identify(&set);
         let (o0, o02) = truth(&s);
         let what = format!(

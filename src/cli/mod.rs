@@ -118,6 +118,12 @@ enum Cmd {
 }
 
 /// `bsg-hil keygen FILE`: a new AES-128 key from the kernel's random source, mode 600.
+/// Worker threads for `--jobs`: the given number (at least 1), by default one per core.
+fn jobs_or_cores(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1)
+}
+
 fn keygen(file: &std::path::Path) -> anyhow::Result<()> {
     use std::io::{Read, Write};
     use std::os::unix::fs::OpenOptionsExt;

@@ -19,7 +19,7 @@ use bsg_hil::bus::{Bus, BusError, BusSpec, BusStatus, Frame};
 use bsg_hil::config::Scenario;
 use bsg_hil::dbc::monitor::{Monitor, MonitorConfig};
 use bsg_hil::dbc::Database;
-use bsg_hil::node::roles::{Codes, Resolved, ROLES};
+use bsg_hil::node::roles::{Codes, Resolved, RoleSpec, ROLES};
 
 use crate::cli::UsageError;
 use crate::out;
@@ -406,6 +406,32 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
     }
 }
 
+/// A mapped role's value as the monitor last accepted it.
+pub(crate) enum RoleValue {
+    /// In bench units (a flag or a count as a plain number).
+    Number(f64),
+    /// A coded role by its bench name; a code the binding does not know as `unmapped N`.
+    Code(String),
+}
+
+/// The value of role `spec` now, or `None` if it is not mapped or its message has not been
+/// accepted yet: what both the JSON reports and the TUI show.
+pub(crate) fn role_value(roles: &Resolved, mon: &Monitor, spec: &RoleSpec) -> Option<RoleValue> {
+    let b = roles.get(spec.id)?;
+    if mon.counts(b.at.msg).accepted == 0 {
+        return None;
+    }
+    let raw = mon.values(b.at.msg)[b.at.sig];
+    Some(if spec.codes == Codes::None {
+        RoleValue::Number(b.to_bench(raw))
+    } else {
+        let name = b
+            .decode_code(raw)
+            .and_then(|c| spec.codes.names().iter().find(|n| n.1 == c).map(|n| n.0));
+        RoleValue::Code(name.map_or_else(|| format!("unmapped {raw}"), str::to_string))
+    })
+}
+
 #[allow(clippy::too_many_arguments)]
 fn snapshot(
     db: &Database,
@@ -448,24 +474,11 @@ fn snapshot(
     let mut role_values = serde_json::Map::new();
     if let Some(r) = roles {
         for spec in &ROLES {
-            if let Some(b) = r.get(spec.id) {
-                if mon.counts(b.at.msg).accepted > 0 {
-                    let raw = mon.values(b.at.msg)[b.at.sig];
-                    let v = if spec.codes == Codes::None {
-                        json!(b.to_bench(raw))
-                    } else {
-                        // A code by its bench name; a code the binding does not know, as such.
-                        match b
-                            .decode_code(raw)
-                            .and_then(|c| spec.codes.names().iter().find(|n| n.1 == c).map(|n| n.0))
-                        {
-                            Some(name) => json!(name),
-                            None => json!(format!("unmapped {raw}")),
-                        }
-                    };
-                    role_values.insert(spec.name.into(), v);
-                }
-            }
+            match role_value(r, mon, spec) {
+                Some(RoleValue::Number(v)) => role_values.insert(spec.name.into(), json!(v)),
+                Some(RoleValue::Code(name)) => role_values.insert(spec.name.into(), json!(name)),
+                None => None,
+            };
         }
     }
     json!({

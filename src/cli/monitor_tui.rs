@@ -27,7 +27,9 @@ use serde_json::Value;
 use bsg_hil::bus::BusStatus;
 use bsg_hil::dbc::monitor::{Monitor, RxCounts};
 use bsg_hil::dbc::Database;
-use bsg_hil::node::roles::{Codes, Resolved, RoleId, ROLES};
+use bsg_hil::node::roles::{Resolved, RoleId, ROLES};
+
+use crate::cli::monitor::RoleValue;
 
 use super::monitor::Source;
 
@@ -128,30 +130,20 @@ pub struct Reader {
     snap_rejected: Vec<u64>,
 }
 
+/// A role's value as text (with its unit) and, for a numeric role, the number.
 fn role_text(roles: &Resolved, mon: &Monitor, id: RoleId) -> Option<(String, Option<f64>)> {
     let spec = ROLES.iter().find(|r| r.id == id)?;
-    let b = roles.get(id)?;
-    if mon.counts(b.at.msg).accepted == 0 {
-        return None;
-    }
-    let raw = mon.values(b.at.msg)[b.at.sig];
-    if spec.codes == Codes::None {
-        let v = b.to_bench(raw);
-        let text = if spec.unit.is_empty() && v.fract() == 0.0 {
-            format!("{v}") // a flag or a count
-        } else {
-            format!("{v:.2} {}", spec.unit)
-        };
-        Some((text.trim_end().to_string(), Some(v)))
-    } else {
-        let name = b
-            .decode_code(raw)
-            .and_then(|c| spec.codes.names().iter().find(|n| n.1 == c).map(|n| n.0));
-        Some((
-            name.map_or_else(|| format!("unmapped {raw}"), str::to_string),
-            None,
-        ))
-    }
+    Some(match crate::cli::monitor::role_value(roles, mon, spec)? {
+        RoleValue::Number(v) => {
+            let text = if spec.unit.is_empty() && v.fract() == 0.0 {
+                format!("{v}") // a flag or a count
+            } else {
+                format!("{v:.2} {}", spec.unit)
+            };
+            (text.trim_end().to_string(), Some(v))
+        }
+        RoleValue::Code(name) => (name, None),
+    })
 }
 
 impl Reader {

@@ -98,10 +98,7 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
                 Some(s) => Shard::parse(s).map_err(|e| UsageError(e.to_string()))?,
                 None => Shard::ALL,
             };
-            let jobs = a
-                .jobs
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-                .max(1);
+            let jobs = crate::cli::jobs_or_cores(a.jobs);
             let spec = sweep::SweepSpec {
                 scenario,
                 base_set: a.set,

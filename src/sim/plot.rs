@@ -9,6 +9,20 @@ use plotters::prelude::*;
 
 use super::SimRun;
 
+/// The legend box of the project's plots (white, framed) at `pos`.
+pub(crate) fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    pos: SeriesLabelPosition,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(pos)
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
 type Series<'a> = (&'a str, RGBColor, Box<dyn Fn(&super::TraceRow) -> f64>);
 
 /// Draws a 3-row figure with one column per `(title, run)`.
@@ -154,13 +168,7 @@ fn draw_panels(
                     .label(name)
                     .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], color));
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(|e| e.to_string())?;
+            legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     Ok(())
@@ -222,13 +230,7 @@ pub fn drive(path: &Path, runs: &[(&str, &[super::TraceRow])]) -> Result<(), Str
                 .label(*name)
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], c));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()
-            .map_err(|e| e.to_string())?;
+        legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     }
     root.present().map_err(|e| e.to_string())
 }

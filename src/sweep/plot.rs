@@ -162,12 +162,6 @@ pub fn draw(path: &Path, r: &Results, p: &PlotSpec) -> Result<(), String> {
             .draw_series(v.iter().map(|&q| Circle::new(q, 3, c.filled())))
             .map_err(|e| e.to_string())?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(|e| e.to_string())?;
+    crate::sim::plot::legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present().map_err(|e| e.to_string())
 }
