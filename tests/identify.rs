@@ -234,3 +234,44 @@ fn with_measurement_noise_and_a_coarser_speed_report() {
         );
     }
 }
+
+#[test]
+fn a_vendor_inverter_on_its_10_ms_loop() {
+    // config/identify-vendor.toml: the vendor inverter's DBC, checksum and 10 ms loop, a
+    // multisine to 25 Hz for 20 s. What the ECU measures there is the sampled response of a
+    // held request (src/ident/sampled.rs), and it is fitted as such: measured Ω0 +0.3 %, Ω02
+    // +0.2 %, d_L −3 %. (The continuous fit read Ω02 6.6 % high on this record: the hold's
+    // aliases fill the anti-resonance.)
+    let s = Scenario::load(Path::new("config/identify-vendor.toml"), &[]).unwrap();
+    assert_eq!(s.ecu.cycle_s, 0.010);
+    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
+    let id = ident::identify(&s, &r.ecu_trace).unwrap();
+    let (o0, o02) = truth(&s);
+    let what = format!(
+        "Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
+        id.omega0_rad_s, id.omega02_rad_s, id.belt_damping_n_s_m
+    );
+    assert!(rel(id.omega0_rad_s, o0) < 0.03, "{what}");
+    assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
+    assert!(rel(id.belt_damping_n_s_m, D_L) < 0.2, "{what}");
+    // The loop's delay as configured: the ECU's hold of one cycle (ecu.loop_delay_s), the
+    // inverter's dead time and the report's age, within a cycle.
+    assert!(
+        (id.loop_delay_s - s.ecu.loop_delay_s).abs() < s.ecu.cycle_s,
+        "{}",
+        id.loop_delay_s
+    );
+    let t = ident::tunings(&s).unwrap();
+    let a = &id.tunings.active_damping;
+    assert!(
+        rel(a.kc_nms_rad, t.active_damping.kc_nms_rad) < 0.05,
+        "{a:?} vs {:?}",
+        t.active_damping
+    );
+    assert!(
+        rel(a.tc_s, t.active_damping.tc_s) < 0.05,
+        "{a:?} vs {:?}",
+        t.active_damping
+    );
+    assert_eq!(a.discrete_stable, t.active_damping.discrete_stable);
+}

@@ -145,6 +145,7 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
         ratio: p.model.ratio,
         torque_lag_s: p.torque_time_constant_s,
         speed_filter_s: p.speed_filter_s,
+        sample_s: s.ecu.cycle_s,
     };
     ident::bode::plot(&a.out.join("bode.svg"), &id, &known).map_err(anyhow::Error::msg)?;
     out!(

@@ -213,10 +213,13 @@ pub fn compute(s: &EcuParams, kind: TuningKind) -> Result<Tuning, TuningError> {
     let (_, _, o0) = m.resonances_rad_s();
     if kind == TuningKind::ActiveDamping && s.ecu.fit_to_loop && largest_root(&z) >= 1.0 {
         // Too slow a loop to damp the belt mode: stop feeding it back (a notch at Ω0 in the
-        // measured speed), then the largest gain, on a geometric grid from the design's down to
-        // 1/1000 of it, whose sampled loop has the margin; failing that, the smallest root.
+        // measured speed), then the largest gain whose sampled loop has the margin: the first
+        // on a geometric grid from the design's down to 1/1000 of it, refined by bisection
+        // towards the grid step above it (so that the gain follows the plant continuously, not
+        // in the grid's 5.9 % steps); failing that, the smallest root on the grid.
         notch = Biquad::notch(o0, s.ecu.notch_q, s.ecu.cycle_s);
         let mut best = (f64::INFINITY, kc, z.clone());
+        let mut above = None;
         for k in 0..=120 {
             let g = nominal * 10f64.powf(-3.0 * f64::from(k) / 120.0);
             let zz = roots(g, notch.as_ref())?;
@@ -225,8 +228,22 @@ pub fn compute(s: &EcuParams, kind: TuningKind) -> Result<Tuning, TuningError> {
                 best = (r, g, zz);
                 break;
             }
+            above = Some(g);
             if r < best.0 {
                 best = (r, g, zz);
+            }
+        }
+        if let (true, Some(mut hi)) = (best.0 <= target, above) {
+            let mut lo = best.1;
+            for _ in 0..16 {
+                let g = (lo * hi).sqrt();
+                let zz = roots(g, notch.as_ref())?;
+                let r = largest_root(&zz);
+                if r <= target {
+                    (lo, best) = (g, (r, g, zz));
+                } else {
+                    hi = g;
+                }
             }
         }
         (kc, z) = (best.1, best.2);

@@ -32,23 +32,15 @@ pub fn plot(path: &Path, id: &Identification, known: &fit::Known) -> Result<(), 
         f.f_hz.first().copied().unwrap_or(1.0).max(1e-3),
         f.f_hz.last().copied().unwrap_or(10.0).max(2e-3),
     );
-    let p: [f64; fit::NP] = [
-        (id.fit.model.j_bsg_kg_m2 * known.ratio * known.ratio).ln(),
-        id.fit.model.j_ice_kg_m2.ln(),
-        id.fit.model.k_t_nm_rad.ln(),
-        id.fit.model.d_t_nms_rad.ln(),
-        id.fit.model.b_crank_nms_rad.max(1e-12).ln(),
-        id.fit.model.delay_s,
-        id.fit.model.k_crank_nm_rad.max(1e-12).ln(),
-        id.fit.model.g_crank_nms_rad.max(1e-12).ln(),
-        id.fit.model.tau_crank_s.max(1e-6).ln(),
-    ];
+    let p = fit::params(&id.fit.model, known.ratio);
     let fine: Vec<f64> = (0..=400)
         .map(|k| f_lo * (f_hi / f_lo).powf(k as f64 / 400.0))
         .collect();
+    // The fit as it was fitted: the sampled response on the loop's cycle.
     let model: Vec<(f64, rustfft::num_complex::Complex<f64>)> = fine
         .iter()
-        .map(|&x| (x, fit::model(&p, known, x)))
+        .copied()
+        .zip(fit::responses(&p, known, &fine))
         .collect();
     let meas: Vec<(f64, rustfft::num_complex::Complex<f64>, f64)> = (0..f.f_hz.len())
         .map(|k| (f.f_hz[k], f.h(k), f.coherence[k]))

@@ -33,6 +33,9 @@ pub struct Known {
     pub torque_lag_s: f64,
     /// Inverter speed-filter lag T_f.
     pub speed_filter_s: f64,
+    /// The loop's cycle T: the request held and the speed read once per cycle, so the model
+    /// is the sampled response of [`super::sampled`]; 0 for the continuous response.
+    pub sample_s: f64,
 }
 
 /// Start values.
@@ -137,7 +140,18 @@ pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
         / ((one + s * k.torque_lag_s) * (one + s * k.speed_filter_s))
 }
 
-fn params(m: &TwoMassFit, ratio: f64) -> [f64; NP] {
+/// The response the fit compares with the measurement at each of `f_hz`: the sampled one on a
+/// loop of `k.sample_s`, else the continuous [`model`].
+pub fn responses(p: &[f64; NP], k: &Known, f_hz: &[f64]) -> Vec<Complex<f64>> {
+    if k.sample_s > 0.0 {
+        super::sampled::responses(p, k, f_hz)
+    } else {
+        f_hz.iter().map(|&f| model(p, k, f)).collect()
+    }
+}
+
+/// Parameters of a fitted model, as the fit and [`responses`] take them.
+pub fn params(m: &TwoMassFit, ratio: f64) -> [f64; NP] {
     [
         (m.j_bsg_kg_m2 * ratio * ratio).ln(),
         m.j_ice_kg_m2.ln(),
@@ -178,8 +192,10 @@ fn usable(frf: &Frf, min_coherence: f64) -> Vec<(usize, f64)> {
 
 fn residuals(p: &[f64; NP], frf: &Frf, bins: &[(usize, f64)], k: &Known) -> DVector<f64> {
     let mut r = DVector::zeros(2 * bins.len());
+    let f: Vec<f64> = bins.iter().map(|&(b, _)| frf.f_hz[b]).collect();
+    let g = responses(p, k, &f);
     for (j, &(b, w)) in bins.iter().enumerate() {
-        let q = (model(p, k, frf.f_hz[b]) / frf.h(b)).ln();
+        let q = (g[j] / frf.h(b)).ln();
         r[2 * j] = w * q.re;
         r[2 * j + 1] = w * q.im;
     }
@@ -368,6 +384,7 @@ mod tests {
             ratio: 2.14,
             torque_lag_s: 0.00016,
             speed_filter_s: 0.0005,
+            sample_s: 0.0,
         };
         let truth = TwoMassFit {
             j_bsg_kg_m2: 0.0037,

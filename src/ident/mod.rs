@@ -12,6 +12,7 @@
 pub mod bode;
 pub mod fit;
 pub mod frf;
+pub mod sampled;
 
 use serde::Serialize;
 
@@ -200,6 +201,7 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         ratio: p.model.ratio,
         torque_lag_s: p.torque_time_constant_s,
         speed_filter_s: p.speed_filter_s,
+        sample_s: dt,
     };
     let i2 = p.model.ratio * p.model.ratio;
     let guess = fit::Guess {
