@@ -28,14 +28,15 @@ def screen(name):
     return tmux("capture-pane", "-t", name, "-p").stdout
 
 
-def wait_for(name, text, timeout=30.0):
+def wait_for(name, text, timeout=30.0, absent=None):
+    """The screen once it shows `text` (and, with `absent`, no longer shows that)."""
     end = host_now() + timeout
     while host_now() < end:
         s = screen(name)
-        if text in s:
+        if text in s and (absent is None or absent not in s):
             return s
         time.sleep(0.2)
-    raise AssertionError(f"{text!r} never shown; the screen:\n{screen(name)}")
+    raise AssertionError(f"{text!r} never shown (without {absent!r}); the screen:\n{screen(name)}")
 
 
 @pytest.fixture
@@ -71,7 +72,8 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
     assert "engine_state: cranking -> running" in s
     # Keys: a filter, pause, then quit.
     tmux("send-keys", "-t", session, "/", "I", "N", "V", "Enter")
-    s = wait_for(session, "filter: INV")
+    # Applied: the title shows it, the editing line ("filter: INV_ (Enter apply...") is gone.
+    s = wait_for(session, "filter: INV", absent="Enter apply")
     assert "INV_Status" in s and "ECU_TorqueReq" not in s
     tmux("send-keys", "-t", session, "p")
     wait_for(session, "[PAUSED]")
