@@ -16,6 +16,27 @@ fn scenario(set: &[String]) -> Scenario {
     Scenario::load(Path::new("config/identify.toml"), set).unwrap()
 }
 
+/// A run of `s` offline and the identification from the ECU's record of it.
+fn identify_run(s: Scenario) -> (Scenario, ident::Identification) {
+    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
+    let id = ident::identify(&s, &r.ecu_trace).unwrap();
+    (s, id)
+}
+
+/// The active-damping tuning from the identified plant within 5 % of the true plant's, and as
+/// stable at the loop.
+fn assert_active_damping_tuning_close(s: &Scenario, id: &ident::Identification) {
+    let t = ident::tunings(s).unwrap();
+    let a = &id.tunings.active_damping;
+    let truth = &t.active_damping;
+    assert!(
+        rel(a.kc_nms_rad, truth.kc_nms_rad) < 0.05,
+        "{a:?} vs {truth:?}"
+    );
+    assert!(rel(a.tc_s, truth.tc_s) < 0.05, "{a:?} vs {truth:?}");
+    assert_eq!(a.discrete_stable, truth.discrete_stable);
+}
+
 /// True Ω0, Ω02 of a scenario's plant.
 fn truth(s: &Scenario) -> (f64, f64) {
     let (_, o02, o0) = bsg_hil::plant::belt::TwoMass::new(&s.plant_params()).resonances_rad_s();
@@ -23,10 +44,7 @@ fn truth(s: &Scenario) -> (f64, f64) {
 }
 
 fn identify(set: &[String]) -> (Scenario, ident::Identification) {
-    let s = scenario(set);
-    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
-    let id = ident::identify(&s, &r.ecu_trace).unwrap();
-    (s, id)
+    identify_run(scenario(set))
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -58,14 +76,8 @@ fn the_nominal_belt_and_the_tunings_from_it() {
     assert!((id.omega0_rad_s - o0).abs() < 3.0 * id.omega0_rad_s_ci95 + 0.005 * o0);
     assert!((id.omega02_rad_s - o02).abs() < 3.0 * id.omega02_rad_s_ci95 + 0.005 * o02);
     // The tunings from the identified plant against those from the true plant.
+    assert_active_damping_tuning_close(&s, &id);
     let t = ident::tunings(&s).unwrap();
-    let a = &id.tunings.active_damping;
-    assert!(
-        rel(a.kc_nms_rad, t.active_damping.kc_nms_rad) < 0.05,
-        "{a:?}"
-    );
-    assert!(rel(a.tc_s, t.active_damping.tc_s) < 0.05);
-    assert_eq!(a.discrete_stable, t.active_damping.discrete_stable);
     assert!(rel(id.tunings.stiff.kc_nms_rad, t.stiff.kc_nms_rad) < 0.05);
     // The fit explains the data as well as the coherence expects.
     assert!(id.fit.rms_residual < 1.0, "{}", id.fit.rms_residual);
@@ -244,8 +256,7 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
     // aliases fill the anti-resonance.)
     let s = Scenario::load(Path::new("config/identify-vendor.toml"), &[]).unwrap();
     assert_eq!(s.ecu.cycle_s, 0.010);
-    let r = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
-    let id = ident::identify(&s, &r.ecu_trace).unwrap();
+    let (s, id) = identify_run(s);
     let (o0, o02) = truth(&s);
     let what = format!(
         "Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
@@ -261,17 +272,5 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
         "{}",
         id.loop_delay_s
     );
-    let t = ident::tunings(&s).unwrap();
-    let a = &id.tunings.active_damping;
-    assert!(
-        rel(a.kc_nms_rad, t.active_damping.kc_nms_rad) < 0.05,
-        "{a:?} vs {:?}",
-        t.active_damping
-    );
-    assert!(
-        rel(a.tc_s, t.active_damping.tc_s) < 0.05,
-        "{a:?} vs {:?}",
-        t.active_damping
-    );
-    assert_eq!(a.discrete_stable, t.active_damping.discrete_stable);
+    assert_active_damping_tuning_close(&s, &id);
 }

@@ -9,7 +9,7 @@ use std::time::Instant;
 use anyhow::Context;
 
 use bsg_hil::config::{LinkKind, Scenario};
-use bsg_hil::ident::{self, fit};
+use bsg_hil::ident;
 
 use crate::cli::UsageError;
 use crate::out;
@@ -140,14 +140,8 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     bsg_hil::sim::output::write_json(&a.out.join("identify.json"), &id)
         .with_context(|| format!("writing {}", a.out.display()))?;
-    let p = s.ecu_params();
-    let known = fit::Known {
-        ratio: p.model.ratio,
-        torque_lag_s: p.torque_time_constant_s,
-        speed_filter_s: p.speed_filter_s,
-        sample_s: s.ecu.cycle_s,
-    };
-    ident::bode::plot(&a.out.join("bode.svg"), &id, &known).map_err(anyhow::Error::msg)?;
+    ident::bode::plot(&a.out.join("bode.svg"), &id, &ident::known(&s))
+        .map_err(anyhow::Error::msg)?;
     out!(
         "identified from {source}: Ω02 {:.2} ± {:.2} rad/s (design {:.2}), Ω0 {:.2} ± {:.2} rad/s (design {:.2}); belt k_L {:.0} ± {:.0} N/m, d_L {:.2} ± {:.2} N s/m (ζ {:.4}); loop delay {:.2} ms; coherence mean {:.2}, min {:.2}; {} bins, analysis {:.3} s",
         id.omega02_rad_s,

@@ -158,6 +158,18 @@ pub fn tunings(s: &Scenario) -> Result<Tunings, tuning::TuningError> {
     })
 }
 
+/// What the fit holds fixed for a scenario: the pulley ratio, the ECU's inverter lags, and its
+/// loop's cycle (the record is sampled at it).
+pub fn known(s: &Scenario) -> fit::Known {
+    let p = s.ecu_params();
+    fit::Known {
+        ratio: p.model.ratio,
+        torque_lag_s: p.torque_time_constant_s,
+        speed_filter_s: p.speed_filter_s,
+        sample_s: s.ecu.cycle_s,
+    }
+}
+
 /// Identifies the belt from the ECU's record of a run of `s`.
 pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentError> {
     let t0 = std::time::Instant::now();
@@ -197,12 +209,7 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let seg = (cfg.period_s / dt).round() as usize;
     let frf = frf::estimate(&r, &u, &y, dt, seg, cfg.f_min_hz, cfg.f_max_hz)?;
     let p = s.ecu_params();
-    let known = fit::Known {
-        ratio: p.model.ratio,
-        torque_lag_s: p.torque_time_constant_s,
-        speed_filter_s: p.speed_filter_s,
-        sample_s: dt,
-    };
+    let known = known(s);
     let i2 = p.model.ratio * p.model.ratio;
     let guess = fit::Guess {
         j_total_crank_kg_m2: p.model.j_bsg_kg_m2 * i2 + p.model.j_ice_kg_m2,

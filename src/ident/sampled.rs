@@ -139,17 +139,18 @@ mod tests {
             speed_filter_s: 0.0005,
             sample_s: 0.010,
         };
-        let p = [
-            (0.0037f64 * 2.14 * 2.14).ln(),
-            0.12f64.ln(),
-            269.4f64.ln(),
-            0.0567f64.ln(),
-            0.05f64.ln(),
+        let m = super::super::fit::TwoMassFit {
+            j_bsg_kg_m2: 0.0037,
+            j_ice_kg_m2: 0.12,
+            k_t_nm_rad: 269.4,
+            d_t_nms_rad: 0.0567,
+            b_crank_nms_rad: 0.05,
             delay_s,
-            20.0f64.ln(),
-            2.0f64.ln(),
-            0.05f64.ln(),
-        ];
+            k_crank_nm_rad: 20.0,
+            g_crank_nms_rad: 2.0,
+            tau_crank_s: 0.05,
+        };
+        let p = super::super::fit::params(&m, k.ratio);
         (p, k)
     }
 
