@@ -99,15 +99,39 @@ fn fast_shift(s: &SignalDef) -> u32 {
     }
 }
 
+/// The first (up to) eight payload bytes, zero-padded, by a fixed-size copy when there are
+/// eight (a variable-length `copy_from_slice` is a `memcpy` call, per signal).
+#[inline]
+fn bytes8(data: &[u8]) -> [u8; 8] {
+    if let Some(b) = data.first_chunk::<8>() {
+        return *b;
+    }
+    let mut b = [0u8; 8];
+    for (d, s) in b.iter_mut().zip(data) {
+        *d = *s;
+    }
+    b
+}
+
 #[inline]
 fn word(data: &[u8], le: bool) -> u64 {
-    let mut b = [0u8; 8];
-    let n = data.len().min(8);
-    b[..n].copy_from_slice(&data[..n]);
+    let b = bytes8(data);
     if le {
         u64::from_le_bytes(b)
     } else {
         u64::from_be_bytes(b)
+    }
+}
+
+/// Writes the first (up to) eight bytes of `b` into `data`.
+#[inline]
+fn store8(data: &mut [u8], b: [u8; 8]) {
+    if let Some(d) = data.first_chunk_mut::<8>() {
+        *d = b;
+        return;
+    }
+    for (d, s) in data.iter_mut().zip(b) {
+        *d = s;
     }
 }
 
@@ -138,8 +162,7 @@ pub fn insert_raw(s: &SignalDef, raw: u64, data: &mut [u8], frame_bytes: usize) 
         } else {
             w.to_be_bytes()
         };
-        let n = data.len().min(8);
-        data[..n].copy_from_slice(&b[..n]);
+        store8(data, b);
     } else {
         for (k, &(byte, bit)) in s.bits.iter().enumerate() {
             let v = ((raw >> k) & 1) as u8;
@@ -181,36 +204,59 @@ pub fn physical_to_raw(s: &SignalDef, idx: usize, value: f64) -> Result<u64, Enc
     if !value.is_finite() {
         return Err(EncodeError::NotFinite(idx));
     }
-    if s.has_range() {
-        let tol = 1e-9 * (s.max - s.min).abs().max(s.factor.abs());
-        if value < s.min - tol || value > s.max + tol {
-            return Err(EncodeError::OutOfRange {
-                signal: idx,
-                value,
-                min: s.min,
-                max: s.max,
-            });
-        }
+    // Without a range `accept` is all of the reals.
+    if value < s.accept.0 || value > s.accept.1 {
+        return Err(EncodeError::OutOfRange {
+            signal: idx,
+            value,
+            min: s.min,
+            max: s.max,
+        });
     }
-    let scaled = (value - s.offset) / s.factor;
+    // Counters, checksums, codes and flags have factor 1 and offset 0: no division.
+    let scaled = if s.factor == 1.0 && s.offset == 0.0 {
+        value
+    } else {
+        (value - s.offset) / s.factor
+    };
     match s.kind {
         ValueKind::Float32 => Ok(u64::from((scaled as f32).to_bits())),
         ValueKind::Float64 => Ok(scaled.to_bits()),
         ValueKind::Unsigned => {
-            let r = scaled.round();
+            let r = round_half_away(scaled);
             if r < 0.0 || r > mask(s.size) as f64 {
                 return Err(EncodeError::DoesNotFit { signal: idx, value });
             }
             Ok(r as u64)
         }
         ValueKind::Signed => {
-            let r = scaled.round();
-            let lim = 2f64.powi(s.size as i32 - 1);
+            let r = round_half_away(scaled);
+            // 2^(size-1), exact (size ≤ 64).
+            let lim = (1u64 << (s.size - 1)) as f64;
             if r < -lim || r > lim - 1.0 {
                 return Err(EncodeError::DoesNotFit { signal: idx, value });
             }
             Ok((r as i64) as u64 & mask(s.size))
         }
+    }
+}
+
+/// `x.round()` (half away from zero) without the libm call it compiles to on x86-64 without
+/// SSE4.1: the truncation by integer conversion is exact below 2^52, and from there on every f64
+/// is an integer already. NaN and infinities pass through as `round` leaves them.
+#[inline]
+pub fn round_half_away(x: f64) -> f64 {
+    if x.abs() >= 4_503_599_627_370_496.0 || x.is_nan() {
+        return x;
+    }
+    let t = x as i64 as f64;
+    let frac = x - t;
+    if frac >= 0.5 {
+        t + 1.0
+    } else if frac <= -0.5 {
+        t - 1.0
+    } else {
+        t.copysign(x)
     }
 }
 
@@ -231,15 +277,22 @@ pub fn decode(m: &MessageDef, data: &[u8], out: &mut [f64]) -> Decoded {
         .mux_switch
         .map(|i| extract_raw(&m.signals[i], data, m.size));
     let mut out_of_range = None;
+    // Classic frames: the payload read once as both byte orders' words.
+    let b = bytes8(data);
+    let (le, be) = (u64::from_le_bytes(b), u64::from_be_bytes(b));
     for (i, (s, o)) in m.signals.iter().zip(out.iter_mut()).enumerate() {
         if !present(s, switch, m.extended_mux) {
             *o = f64::NAN;
             continue;
         }
-        let v = raw_to_physical(s, extract_raw(s, data, m.size));
-        let tol = 1e-9 * (s.max - s.min).abs().max(s.factor.abs());
+        let raw = if m.size <= 8 {
+            (if s.little_endian { le } else { be } >> fast_shift(s)) & mask(s.size)
+        } else {
+            extract_raw(s, data, m.size)
+        };
+        let v = raw_to_physical(s, raw);
         // A float signal's NaN or infinity is never a value, range or no range.
-        let bad = !v.is_finite() || (s.has_range() && !(v >= s.min - tol && v <= s.max + tol));
+        let bad = !(v.is_finite() && v >= s.accept.0 && v <= s.accept.1);
         if out_of_range.is_none() && bad {
             out_of_range = Some(i);
         }
@@ -259,12 +312,76 @@ pub fn encode(m: &MessageDef, values: &[f64], data: &mut [u8]) -> Result<(), Enc
         Some(i) => Some(physical_to_raw(&m.signals[i], i, values[i])?),
         None => None,
     };
+    // Classic frames: both byte orders' words built in registers, stored once.
+    let (mut le, mut be) = (0u64, 0u64);
     for (i, s) in m.signals.iter().enumerate() {
         if !present(s, switch, m.extended_mux) {
             continue;
         }
         let raw = physical_to_raw(s, i, values[i])?;
-        insert_raw(s, raw, data, m.size);
+        if m.size <= 8 {
+            let bits = (raw & mask(s.size)) << fast_shift(s);
+            if s.little_endian {
+                le |= bits;
+            } else {
+                be |= bits;
+            }
+        } else {
+            insert_raw(s, raw, data, m.size);
+        }
+    }
+    if m.size <= 8 {
+        let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
+        let mut out = [0u8; 8];
+        for k in 0..8 {
+            out[k] = l[k] | b[k];
+        }
+        store8(&mut data[..m.size], out);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_half_away;
+
+    /// Bit for bit what `f64::round` gives: halves, their neighbours, signed zeros, large values
+    /// near 2^52 and 2^63, non-finite ones, and a pseudo-random sweep.
+    #[test]
+    fn round_half_away_is_f64_round() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+        ];
+        let mut state = 0x1234_5678_9abc_def1_u64;
+        for _ in 0..100_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            let scale = [1.0, 100.0, 1e6, 1e15][(state & 3) as usize];
+            xs.push((u - 0.5) * scale);
+            xs.push(((u - 0.5) * scale).trunc() + 0.5);
+        }
+        for x in xs {
+            assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x:e}");
+        }
+        assert!(round_half_away(f64::NAN).is_nan());
+    }
 }

@@ -147,9 +147,22 @@ pub struct SignalDef {
     /// Precomputed (byte, bit) positions, LSB first (for the generic path and overlap checks).
     #[serde(skip)]
     pub(crate) bits: Vec<(u16, u8)>,
+    /// The values the codec accepts: [min, max] widened by its rounding tolerance, or all of
+    /// them without a range (precomputed: every frame checks every signal against it).
+    #[serde(skip)]
+    pub(crate) accept: (f64, f64),
 }
 
 impl SignalDef {
+    /// [`SignalDef::accept`] for a range and factor.
+    pub(crate) fn accept_range(min: f64, max: f64, factor: f64) -> (f64, f64) {
+        if min == 0.0 && max == 0.0 {
+            return (f64::NEG_INFINITY, f64::INFINITY);
+        }
+        let tol = 1e-9 * (max - min).abs().max(factor.abs());
+        (min - tol, max + tol)
+    }
+
     /// The range check applies (DBC convention: `[0|0]` means no range).
     pub fn has_range(&self) -> bool {
         !(self.min == 0.0 && self.max == 0.0)
@@ -246,8 +259,31 @@ pub struct Database {
     pub files: Vec<PathBuf>,
     /// Messages in file order.
     pub messages: Vec<MessageDef>,
-    by_key: HashMap<u32, usize>,
+    by_key: HashMap<u32, usize, IdHash>,
     by_name: HashMap<String, usize>,
+}
+
+/// The ID table's hasher: every received frame looks its ID up (twice a millisecond per node
+/// offline), and keys are IDs, not attacker-chosen strings, so SipHash's flood resistance buys
+/// nothing here; a Fibonacci multiply spreads them.
+pub type IdHash = std::hash::BuildHasherDefault<IdHasher>;
+
+/// See [`IdHash`].
+#[derive(Debug, Default, Clone, Copy)]
+pub struct IdHasher(u64);
+
+impl std::hash::Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ u64::from(b)).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        }
+    }
+    fn write_u32(&mut self, i: u32) {
+        self.0 = (u64::from(i) ^ self.0).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
 }
 
 /// Key of an ID in the lookup table: the ID with bit 31 set for extended frames.
@@ -471,7 +507,7 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
     let look = Lookups::of(dbc);
     let has_send_type = look.is_defined("GenMsgSendType");
     let mut messages = Vec::with_capacity(dbc.messages.len());
-    let mut by_key = HashMap::new();
+    let mut by_key = HashMap::with_hasher(IdHash::default());
     let mut by_name = HashMap::new();
     let lines = LineIndex::of(text);
     if let Some((line, name, raw)) = &lines.bad_id {
@@ -664,6 +700,7 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
                 values,
                 line: sline,
                 bits,
+                accept: SignalDef::accept_range(min, max, s.factor),
             });
         }
         check_overlaps(&m.name, &signals, extended_mux).map_err(|(l, msg)| invalid(l, msg))?;

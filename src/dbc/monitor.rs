@@ -224,11 +224,19 @@ impl Jitter {
         let d = dt - self.mean_s;
         self.mean_s += d / self.n as f64;
         self.m2 += d * (dt - self.mean_s);
-        self.std_s = if self.n > 1 {
-            (self.m2 / (self.n - 1) as f64).sqrt()
-        } else {
-            0.0
-        };
+    }
+
+    /// The statistics with the standard deviation worked out (kept as a sum of squares while
+    /// frames arrive: a square root per frame bought nothing).
+    fn finished(&self) -> Jitter {
+        Jitter {
+            std_s: if self.n > 1 {
+                (self.m2 / (self.n - 1) as f64).sqrt()
+            } else {
+                0.0
+            },
+            ..*self
+        }
     }
 }
 
@@ -363,7 +371,19 @@ impl Monitor {
 
     /// Judges one received frame at time `t_s`.
     pub fn on_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
-        let verdict = self.judge_frame(t_s, id, extended, data);
+        self.receive(t_s, id, extended, data).0
+    }
+
+    /// [`Self::on_frame`], with the message's index in the database (None: unknown ID), so a
+    /// caller need not look the ID up again.
+    pub fn receive(
+        &mut self,
+        t_s: f64,
+        id: u32,
+        extended: bool,
+        data: &[u8],
+    ) -> (Verdict, Option<usize>) {
+        let (verdict, mi) = self.judge_frame(t_s, id, extended, data);
         if let Some(log) = &mut self.log {
             log.push(Logged::Frame {
                 t_s,
@@ -372,16 +392,22 @@ impl Monitor {
                 verdict,
             });
         }
-        verdict
+        (verdict, mi)
     }
 
-    fn judge_frame(&mut self, t_s: f64, id: u32, extended: bool, data: &[u8]) -> Verdict {
+    fn judge_frame(
+        &mut self,
+        t_s: f64,
+        id: u32,
+        extended: bool,
+        data: &[u8],
+    ) -> (Verdict, Option<usize>) {
         let Some((mi, m)) = self.db.by_id(id, extended) else {
             self.unknown_ids += 1;
             if self.cfg.unknown_id_is_intrusion {
                 self.intrusions += 1;
             }
-            return Verdict::Unknown;
+            return (Verdict::Unknown, None);
         };
         let st = &mut self.states[mi];
         st.counts.received += 1;
@@ -427,7 +453,7 @@ impl Monitor {
         } else if verdict.is_ok() && t_s < st.quarantine_until_s {
             verdict = Err(Reject::Quarantined);
         }
-        match verdict {
+        let verdict = match verdict {
             Ok(()) => {
                 std::mem::swap(&mut st.values, &mut st.scratch);
                 st.counts.accepted += 1;
@@ -456,7 +482,8 @@ impl Monitor {
                 st.streak = 0;
                 Verdict::Rejected(r)
             }
-        }
+        };
+        (verdict, Some(mi))
     }
 
     /// Advances time: counts timeouts and drops the counter sync of stale messages.
@@ -526,8 +553,8 @@ impl Monitor {
     }
 
     /// Jitter of message `mi`.
-    pub fn jitter(&self, mi: usize) -> &Jitter {
-        &self.states[mi].jitter
+    pub fn jitter(&self, mi: usize) -> Jitter {
+        self.states[mi].jitter.finished()
     }
 
     /// Per-message report (names, counts, jitter) for JSON; allocates, call off the cycle.
@@ -542,7 +569,7 @@ impl Monitor {
                 id: m.id,
                 counts: st.counts,
                 rejected: st.counts.rejected(),
-                jitter: st.jitter,
+                jitter: st.jitter.finished(),
             })
             .collect()
     }

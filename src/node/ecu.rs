@@ -86,7 +86,8 @@ pub struct EcuNode {
     /// The controller.
     pub ecu: Ecu,
     db: Database,
-    roles: Resolved,
+    /// Shared, so a cycle holds it beside `&mut self` without copying its tables.
+    roles: std::sync::Arc<Resolved>,
     mon: Monitor,
     out: Outbox,
     /// The BSG speed read this cycle (traced).
@@ -168,7 +169,7 @@ impl EcuNode {
             mon: Monitor::new(db, p.monitor),
             speed_read_rad_s: f64::NAN,
             db: db.clone(),
-            roles,
+            roles: std::sync::Arc::new(roles),
             cycle_s: p.ecu.ecu.cycle_s,
             last: None,
             feedback_valid: false,
@@ -182,7 +183,7 @@ impl EcuNode {
     pub fn io(&mut self, t_s: f64, bus: &mut dyn Bus, events: &mut dyn Sink<Event>) -> EcuOutputs {
         use RoleId as R;
         self.stats.io_steps += 1;
-        let roles = self.roles;
+        let roles = std::sync::Arc::clone(&self.roles);
         let speed_msg = roles.get(R::BsgSpeed).map_or(usize::MAX, |b| b.at.msg);
         let command_msg = roles.get(R::BenchCommand).map(|b| b.at.msg);
         let accepted_before = self.mon.counts(speed_msg).accepted;
@@ -379,7 +380,7 @@ impl EcuNode {
             OpMode::Standby
         };
         let on = |b: bool| f64::from(u8::from(b));
-        let mut f = Fields::<8>::default();
+        let mut f = Fields::<8>::for_due(self.out.due_at(t_s));
         f.value(r, R::EngineTorqueRequest, out.engine_torque_request_nm);
         f.value(r, R::TorqueRequest, out.torque_request_nm);
         // Every mode has a DBC code (checked when the map was resolved).

@@ -53,7 +53,7 @@ pub struct TxCounts {
     pub send_errors: u64,
     /// Values clamped into a signal's range before encoding.
     pub values_clamped: u64,
-    /// Codes the DBC has no value for (kept at the last value sent).
+    /// Codes the DBC has no value for (kept at the last value sent), once per frame due.
     #[serde(default)]
     pub codes_unmapped: u64,
 }
@@ -62,6 +62,21 @@ pub struct TxCounts {
 pub struct Fields<const N: usize> {
     items: [(Role, f64); N],
     n: usize,
+    due: Due,
+}
+
+/// The messages due now, for [`Fields::for_due`]: values of the others are not worked out.
+#[derive(Debug, Clone, Copy)]
+pub struct Due(u64);
+
+impl Due {
+    /// Every message.
+    pub const ALL: Due = Due(u64::MAX);
+
+    /// Whether message `mi` is in the set (indices from 64 on always are).
+    pub fn contains(self, mi: usize) -> bool {
+        mi >= 64 || self.0 & (1 << mi) != 0
+    }
 }
 
 impl<const N: usize> Default for Fields<N> {
@@ -69,21 +84,35 @@ impl<const N: usize> Default for Fields<N> {
         Fields {
             items: [(Role { msg: 0, sig: 0 }, 0.0); N],
             n: 0,
+            due: Due::ALL,
         }
     }
 }
 
 impl<const N: usize> Fields<N> {
+    /// A list that keeps only the fields of messages in `due` (the rest would not be sent).
+    pub fn for_due(due: Due) -> Self {
+        Fields {
+            due,
+            ..Self::default()
+        }
+    }
+
+    /// Whether a role is to be filled in (present, and its message due).
+    pub fn wants(&self, roles: &Resolved, r: RoleId) -> bool {
+        roles.get(r).is_some_and(|b| self.due.contains(b.at.msg))
+    }
+
     /// A bench value for a role, converted to the DBC's units (nothing for an absent role).
     pub fn value(&mut self, roles: &Resolved, r: RoleId, bench: f64) {
-        if let Some(b) = roles.get(r) {
+        if let Some(b) = roles.get(r).filter(|b| self.due.contains(b.at.msg)) {
             self.put(b.at, b.to_dbc(bench));
         }
     }
 
     /// A bench code for a role, as the DBC's code; false if the DBC has none for it.
     pub fn code(&mut self, roles: &Resolved, r: RoleId, bench: u8) -> bool {
-        match roles.get(r) {
+        match roles.get(r).filter(|b| self.due.contains(b.at.msg)) {
             Some(b) => match b.encode_code(bench) {
                 Some(v) => {
                     self.put(b.at, v);
@@ -174,6 +203,11 @@ impl Outbox {
         self.clock_origin_ms = ms;
     }
 
+    /// The messages [`Self::send_due`] would send at `t_s` (nothing changes).
+    pub fn due_at(&self, t_s: f64) -> Due {
+        Due(self.tx.due_mask(t_s, self.tol_s))
+    }
+
     /// Sends every message due at `t_s`, with `fields` written into the messages holding them
     /// (clamped into range and counted if need be).
     pub fn send_due(&mut self, db: &Database, t_s: f64, fields: &[(Role, f64)], bus: &mut dyn Bus) {
@@ -235,8 +269,7 @@ pub fn drain(
     loop {
         match bus.try_recv() {
             Ok(Some(f)) => {
-                let v = mon.on_frame(t_s, f.id, f.extended, f.payload());
-                let mi = mon.db().by_id(f.id, f.extended).map(|x| x.0);
+                let (v, mi) = mon.receive(t_s, f.id, f.extended, f.payload());
                 each(mon, v, mi);
             }
             Ok(None) => break,

@@ -221,7 +221,7 @@ impl PlantNode {
         // Engine torque as an engine ECU reports it: the mean brake torque (indicated less
         // friction), not the crank-angle pulsation.
         let brake_nm = o.engine_indicated_nm - self.plant.engine().friction_nm(o.omega_ice_rad_s);
-        let mut f = Fields::<24>::default();
+        let mut f = Fields::<24>::for_due(self.out.due_at(t_s));
         f.value(r, R::BsgSpeed, rpm(o.reported_bsg_speed_rad_s));
         f.value(r, R::BsgTorque, o.bsg_torque_nm);
         let mut mapped = f.code(r, R::InverterState, self.state.code());

@@ -735,14 +735,18 @@ impl Bound {
     }
     /// DBC value from a bench value.
     pub fn to_dbc(&self, bench: f64) -> f64 {
+        // Most bindings are the identity: no division then (the same value either way).
+        if self.scale == 1.0 && self.offset == 0.0 {
+            return bench;
+        }
         (bench - self.offset) / self.scale
     }
     /// Bench code of a received DBC value (None: not a code the binding knows).
     pub fn decode_code(&self, dbc: f64) -> Option<u8> {
         if self.n_codes == 0 {
             let v = self.to_bench(dbc);
-            return (v.is_finite() && v.fract() == 0.0 && (0.0..=255.0).contains(&v))
-                .then_some(v as u8);
+            // A whole number in 0..=255 (NaN is in no range); exact, without a libm `trunc`.
+            return ((0.0..=255.0).contains(&v) && f64::from(v as u8) == v).then_some(v as u8);
         }
         self.codes[..self.n_codes]
             .iter()

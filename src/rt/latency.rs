@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 /// after construction.
 #[derive(Clone)]
 pub struct LatencyHistogram {
-    bins: Box<[u64; HIST_BINS + 1]>,
+    /// Zeroed pages from the allocator (calloc), touched only where latencies fall: a run
+    /// starts without writing 160 KB.
+    bins: Box<[u64]>,
     n: u64,
     max_ns: i64,
     sum_ns: i128,
@@ -34,7 +36,7 @@ pub struct LatencySummary {
 impl Default for LatencyHistogram {
     fn default() -> Self {
         LatencyHistogram {
-            bins: Box::new([0; HIST_BINS + 1]),
+            bins: vec![0; HIST_BINS + 1].into_boxed_slice(),
             n: 0,
             max_ns: 0,
             sum_ns: 0,
