@@ -41,7 +41,7 @@ fn bad_config_exits_2_naming_file_and_key() {
         &["bsg.inertia_kg_m2", "outside [1e-5, 1]"],
     );
     fails_with_2(
-        &["sim", cfg, "--set", "sim.substep_hz=1000"],
+        &["sim", cfg, "--set", "sim.substep_hz=500"],
         &["sim.substep_hz"],
     );
     fails_with_2(&["sim", cfg, "--set", "noequals"], &["key=value"]);

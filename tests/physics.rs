@@ -11,9 +11,14 @@ use bsg_hil::sim;
 use nalgebra::DMatrix;
 
 /// The engine-start scenario with values passed directly (these tests are about the physics
-/// and the controller; the bus has its own tests).
+/// and the controller; the bus has its own tests), on the reference integrator: RK4 at 20 kHz,
+/// whose 50 µs grid also carries the fast loops and fine traces some of them set.
 fn scenario(overrides: &[&str]) -> Scenario {
-    let mut ov: Vec<String> = vec!["bus.link=direct".to_string()];
+    let mut ov: Vec<String> = vec![
+        "bus.link=direct".to_string(),
+        "sim.integrator=\"rk4\"".to_string(),
+        "sim.substep_hz=20000".to_string(),
+    ];
     ov.extend(overrides.iter().map(|s| s.to_string()));
     Scenario::load(std::path::Path::new("config/engine-start.toml"), &ov).expect("config loads")
 }

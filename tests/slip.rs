@@ -8,8 +8,14 @@ use bsg_hil::config::Scenario;
 use bsg_hil::plant::slip::Contact;
 use bsg_hil::plant::{Plant, PlantInputs, PlantOutputs};
 
+/// The engine start, values passed directly, on RK4 at 20 kHz (the slip belt's integrator; the
+/// two-mass comparisons run on it too, so they compare belts, not integrators).
 fn scenario(overrides: &[&str]) -> Scenario {
-    let mut ov: Vec<String> = vec!["bus.link=direct".to_string()];
+    let mut ov: Vec<String> = vec![
+        "bus.link=direct".to_string(),
+        "sim.integrator=\"rk4\"".to_string(),
+        "sim.substep_hz=20000".to_string(),
+    ];
     ov.extend(overrides.iter().map(|s| s.to_string()));
     Scenario::load(std::path::Path::new("config/engine-start.toml"), &ov).expect("config loads")
 }
@@ -155,7 +161,12 @@ fn at_rest_nothing_moves() {
 #[test]
 fn slip_keys_are_validated() {
     let bad = |k: &str| {
-        let ov = ["belt.model=\"slip\"".to_string(), k.to_string()];
+        let ov = [
+            "belt.model=\"slip\"".to_string(),
+            "sim.integrator=\"rk4\"".to_string(),
+            "sim.substep_hz=20000".to_string(),
+            k.to_string(),
+        ];
         Scenario::load(std::path::Path::new("config/engine-start.toml"), &ov)
             .unwrap_err()
             .to_string()

@@ -36,9 +36,9 @@ pub const BOUNDS: &[Bound] = &[
     b("scenario.duration_s", 1e-3, 86_400.0, "up to a day"),
     b(
         "sim.substep_hz",
-        10_000.0,
+        1_000.0,
         2e6,
-        "RK4 needs ≥ 10 kHz for the belt and engine; above 2 MHz only cost",
+        "the exact integrator needs ≥ 1 kHz (RK4 10 kHz, checked apart); above 2 MHz only cost",
     ),
     b("sim.trace_period_s", 1e-6, 10.0, "one row per period"),
     // BSG, belt, friction.

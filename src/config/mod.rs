@@ -222,6 +222,7 @@ impl Scenario {
             engine: self.engine.clone(),
             vehicle: self.vehicle.clone(),
             substep_hz: self.sim.substep_hz,
+            integrator: self.sim.integrator,
         }
     }
 

@@ -23,8 +23,11 @@ pub struct RunConfig {
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
-    /// Plant integrator substep rate (RK4), at least 10 kHz.
+    /// Plant integrator substep rate: at least 10 kHz with RK4, 1 kHz with `exact`.
     pub substep_hz: f64,
+    /// `rk4` (the reference, default) or `exact` (the two-mass belt's linear part exactly).
+    #[serde(default)]
+    pub integrator: crate::plant::params::Integrator,
     /// Period of the rows written to trace.csv.
     pub trace_period_s: f64,
 }

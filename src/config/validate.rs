@@ -1,6 +1,7 @@
 //! Range checks of a loaded scenario that the types cannot express.
 
 use super::*;
+use crate::plant::params::Integrator;
 use crate::validate::Validator;
 
 impl Scenario {
@@ -8,7 +9,21 @@ impl Scenario {
     pub fn validate(&self) -> Result<(), (String, String)> {
         let mut v = Validator::default();
         v.pos("scenario.duration_s", self.scenario.duration_s);
-        v.min("sim.substep_hz", self.sim.substep_hz, 10_000.0);
+        match self.sim.integrator {
+            Integrator::Rk4 => v.min("sim.substep_hz", self.sim.substep_hz, 10_000.0),
+            Integrator::Exact => {
+                v.min("sim.substep_hz", self.sim.substep_hz, 1_000.0);
+                v.check(
+                    "sim.integrator",
+                    self.belt.model == BeltModel::TwoMass,
+                    || {
+                        "\"exact\" integrates the two-mass belt; the slip belt needs \"rk4\" \
+                         (and sim.substep_hz >= 10000)"
+                            .into()
+                    },
+                );
+            }
+        }
         v.pos("sim.trace_period_s", self.sim.trace_period_s);
         // A run shorter than the slowest cycle would compute nothing: no row, no figure.
         let slowest = self

@@ -371,8 +371,21 @@ impl Engine {
 
     /// Net engine torque driving the crank (gas + combustion − friction) at angle θ, speed ω.
     pub fn crank_torque_nm(&self, theta_rad: f64, omega_rad_s: f64) -> f64 {
-        self.gas_torque_nm(theta_rad) + self.combustion_torque_nm(theta_rad)
-            - self.friction_nm(omega_rad_s)
+        // One table look-up for both tables (the same grid): what `gas_torque_nm` plus
+        // `combustion_torque_nm` give, without finding the interval twice.
+        let (k, f) = self.table_index(theta_rad);
+        let lerp = |t: &[f64]| t[k] * (1.0 - f) + t[k + 1] * f;
+        let gas = if self.gas_table_nm.is_empty() {
+            0.0
+        } else {
+            lerp(&self.gas_table_nm)
+        };
+        let combustion = if self.indicated_nm == 0.0 {
+            0.0
+        } else {
+            self.indicated_nm * lerp(&self.shape_table)
+        };
+        gas + combustion - self.friction_nm(omega_rad_s)
     }
 }
 

@@ -12,6 +12,7 @@
 
 pub mod belt;
 pub mod engine;
+pub mod exact;
 pub mod friction;
 pub mod inverter;
 pub mod params;
@@ -22,9 +23,10 @@ use std::f64::consts::PI;
 
 use belt::{MechState, TwoMass};
 use engine::{Engine, EngineState};
+use exact::ExactTwoMass;
 use friction::{FrictionMode, Stribeck};
 use inverter::Inverter;
-use params::{BeltModel, PlantParams};
+use params::{BeltModel, Integrator, PlantParams};
 use slip::{BeltForces, Contact, SlipBelt, SlipState};
 use vehicle::{Clutch, Vehicle};
 
@@ -144,11 +146,15 @@ pub struct VehicleOutputs {
 #[derive(Debug, Clone)]
 pub struct Plant {
     mech: TwoMass,
+    /// The exact two-mass step (`sim.integrator = "exact"`), else RK4.
+    exact: Option<ExactTwoMass>,
     friction: Stribeck,
     inverter: Inverter,
     engine: Engine,
     x: MechState,
     substep_s: f64,
+    /// (I/O period, substeps, substep) of the last [`Plant::step`].
+    split: (f64, usize, f64),
     t_s: f64,
     last_mode: FrictionMode,
     slip: Option<SlipBelt>,
@@ -178,6 +184,8 @@ impl Plant {
         let theta0 = (s.engine.initial_crank_angle_deg.to_radians()).rem_euclid(4.0 * PI);
         Plant {
             mech: TwoMass::new(s),
+            exact: (s.integrator == Integrator::Exact && s.belt.model == BeltModel::TwoMass)
+                .then(|| ExactTwoMass::new(TwoMass::new(s))),
             friction: Stribeck::from_config(&s.friction),
             inverter: Inverter::new(&s.inverter, 1.0 / s.substep_hz),
             engine: Engine::from_config(&s.engine),
@@ -186,6 +194,7 @@ impl Plant {
                 ..MechState::default()
             },
             substep_s: 1.0 / s.substep_hz,
+            split: (0.0, 1, 0.0),
             t_s: 0.0,
             last_mode: FrictionMode::Stuck,
             slip: (s.belt.model == BeltModel::Slip).then(|| {
@@ -269,8 +278,12 @@ impl Plant {
     /// substep) with the inputs held, and returns the outputs at the end.
     pub fn step(&mut self, inputs: &PlantInputs, dt_s: f64) -> PlantOutputs {
         if dt_s > 0.0 && dt_s.is_finite() {
-            let n = ((dt_s / self.substep_s) - 1e-9).ceil().max(1.0) as usize;
-            let h = dt_s / n as f64;
+            // The same I/O period every call, in the common case: its split is remembered.
+            if self.split.0 != dt_s {
+                let n = ((dt_s / self.substep_s) - 1e-9).ceil().max(1.0) as usize;
+                self.split = (dt_s, n, dt_s / n as f64);
+            }
+            let (_, n, h) = self.split;
             for _ in 0..n {
                 self.substep(inputs, h);
             }
@@ -311,6 +324,8 @@ impl Plant {
         self.couple_vehicle();
         if let Some(belt) = self.slip {
             self.substep_slip(&belt, m_bsg, h);
+        } else if self.exact.is_some() {
+            self.substep_exact(m_bsg, h);
         } else {
             self.substep_two_mass(m_bsg, h);
         }
@@ -488,6 +503,35 @@ impl Plant {
             k[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0;
         }
         let mut x = add(&x0, &k, h);
+        end_of_substep(&mut x, mode);
+        self.x = x;
+    }
+
+    /// One exact substep of the two-mass belt ([`exact`]): the friction mode as for RK4, the
+    /// engine torque at the midpoint angle, the Stribeck friction at the midpoint speed.
+    fn substep_exact(&mut self, m_bsg: f64, h: f64) {
+        let ratio = self.mech.ratio;
+        let belt = self.mech.belt_torque_nm(&self.x) / ratio;
+        let mode = self.friction.mode(self.x.omega_bsg_rad_s, m_bsg - belt);
+        self.last_mode = mode;
+        let x0 = self.x;
+        let (stuck, bsg_nm) = match mode {
+            FrictionMode::Stuck => (true, 0.0),
+            FrictionMode::Slipping(dir) => {
+                let f0 = dir * self.friction.magnitude_nm(x0.omega_bsg_rad_s);
+                let w_mid =
+                    x0.omega_bsg_rad_s + 0.5 * h * (m_bsg - belt - f0) / self.mech.j_bsg_kg_m2;
+                (false, m_bsg - dir * self.friction.magnitude_nm(w_mid))
+            }
+        };
+        let theta_mid = x0.theta_crank_rad + 0.5 * h * x0.omega_ice_rad_s;
+        let crank_nm =
+            self.engine.crank_torque_nm(theta_mid, x0.omega_ice_rad_s) - self.crank_ext_nm;
+        let extra_j = self.crank_extra_j;
+        let Some(ex) = &mut self.exact else {
+            return;
+        };
+        let mut x = ex.step(&x0, stuck, extra_j, bsg_nm, crank_nm, h);
         end_of_substep(&mut x, mode);
         self.x = x;
     }

@@ -24,8 +24,22 @@ pub struct PlantParams {
     pub engine: EngineConfig,
     /// The car behind the crank, if any.
     pub vehicle: Option<super::vehicle::VehicleConfig>,
-    /// RK4 substep rate.
+    /// Substep rate.
     pub substep_hz: f64,
+    /// How the two-mass belt is integrated (the slip belt always takes RK4).
+    pub integrator: Integrator,
+}
+
+/// `sim.integrator`: how the plant integrates a substep.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Integrator {
+    /// Classic fourth-order Runge-Kutta of the whole plant: the reference (≥ 10 kHz).
+    #[default]
+    Rk4,
+    /// The two-mass belt's linear part exactly, the engine and friction torques at the
+    /// substep's midpoint (`crate::plant::exact`; two-mass belt only, ≥ 1 kHz).
+    Exact,
 }
 
 impl PlantParams {
