@@ -341,6 +341,50 @@ pub fn encode(m: &MessageDef, values: &[f64], data: &mut [u8]) -> Result<(), Enc
     Ok(())
 }
 
+/// [`encode`] for a node that sends the same message cycle after cycle: `cache` holds each
+/// signal's last (value bits, raw bits), and a value with the same bits as last time takes its
+/// raw bits from there instead of being converted again (the conversion is a pure function of
+/// the value, so the frame is the same bit for bit). Multiplexed and CAN FD messages, or a cache
+/// of the wrong length, take [`encode`].
+pub fn encode_cached(
+    m: &MessageDef,
+    values: &[f64],
+    data: &mut [u8],
+    cache: &mut [Option<(u64, u64)>],
+) -> Result<(), EncodeError> {
+    if m.mux_switch.is_some() || m.size > 8 || cache.len() != m.signals.len() {
+        return encode(m, values, data);
+    }
+    if data.len() < m.size || values.len() < m.signals.len() {
+        return Err(EncodeError::Buffer);
+    }
+    let (mut le, mut be) = (0u64, 0u64);
+    for (i, (s, c)) in m.signals.iter().zip(cache.iter_mut()).enumerate() {
+        let bits = values[i].to_bits();
+        let raw = match *c {
+            Some((b, r)) if b == bits => r,
+            _ => {
+                let r = physical_to_raw(s, i, values[i])?;
+                *c = Some((bits, r));
+                r
+            }
+        };
+        let placed = (raw & mask(s.size)) << fast_shift(s);
+        if s.little_endian {
+            le |= placed;
+        } else {
+            be |= placed;
+        }
+    }
+    let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
+    let mut out = [0u8; 8];
+    for k in 0..8 {
+        out[k] = l[k] | b[k];
+    }
+    store8(&mut data[..m.size], out);
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::round_half_away;
@@ -383,5 +427,50 @@ mod tests {
             assert_eq!(round_half_away(x).to_bits(), x.round().to_bits(), "{x:e}");
         }
         assert!(round_half_away(f64::NAN).is_nan());
+    }
+
+    /// The cached encoder gives the plain encoder's bytes and errors, frame after frame, on
+    /// every message of the bench DBC and the vendor's (Motorola, 29-bit): values drawn from
+    /// each signal's range and beyond it, repeated often (the cache's case), NaN now and then;
+    /// an error leaves nothing in the cache that a later frame could pick up.
+    #[test]
+    fn the_cached_encoder_is_the_encoder() {
+        use super::{encode, encode_cached};
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for file in ["dbc/bsg_p0.dbc", "dbc/examples/acme_bsg48_mcu.dbc"] {
+            let db = crate::dbc::Database::load(std::path::Path::new(file)).unwrap();
+            for m in db.messages.iter().filter(|m| m.size <= 8) {
+                let mut cache = vec![None; m.signals.len()];
+                let mut values: Vec<f64> = m.signals.iter().map(|s| s.min).collect();
+                for _ in 0..2000 {
+                    for (v, s) in values.iter_mut().zip(&m.signals) {
+                        let u = next();
+                        if u < 0.6 {
+                            continue; // unchanged
+                        }
+                        *v = if u < 0.62 {
+                            f64::NAN
+                        } else if u < 0.66 {
+                            s.max + (s.max - s.min).abs() * 0.5 + 1.0
+                        } else {
+                            s.min + (s.max - s.min) * next()
+                        };
+                    }
+                    let (mut a, mut b) = ([0u8; 64], [0u8; 64]);
+                    let plain = encode(m, &values, &mut a);
+                    let cached = encode_cached(m, &values, &mut b, &mut cache);
+                    assert_eq!(plain, cached, "{}: {values:?}", m.name);
+                    if plain.is_ok() {
+                        assert_eq!(a[..m.size], b[..m.size], "{}: {values:?}", m.name);
+                    }
+                }
+            }
+        }
     }
 }

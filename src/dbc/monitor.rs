@@ -207,34 +207,47 @@ pub struct Jitter {
     pub mean_s: f64,
     /// Standard deviation.
     pub std_s: f64,
+    /// The first interval: the sums below are of the intervals less it (the shifted-data
+    /// algorithm; the intervals of a cyclic message all sit near it, so nothing cancels).
     #[serde(skip)]
-    m2: f64,
+    shift_s: f64,
+    #[serde(skip)]
+    sum_s: f64,
+    #[serde(skip)]
+    sum_sq_s2: f64,
 }
 
 impl Jitter {
+    /// One interval: a compare or two and two sums (no division in the cycle).
     fn add(&mut self, dt: f64) {
         self.n += 1;
         if self.n == 1 {
             self.min_s = dt;
             self.max_s = dt;
+            self.shift_s = dt;
         } else {
             self.min_s = self.min_s.min(dt);
             self.max_s = self.max_s.max(dt);
         }
-        let d = dt - self.mean_s;
-        self.mean_s += d / self.n as f64;
-        self.m2 += d * (dt - self.mean_s);
+        let d = dt - self.shift_s;
+        self.sum_s += d;
+        self.sum_sq_s2 += d * d;
     }
 
-    /// The statistics with the standard deviation worked out (kept as a sum of squares while
-    /// frames arrive: a square root per frame bought nothing).
+    /// The statistics with mean and standard deviation worked out (when read, not per frame).
     fn finished(&self) -> Jitter {
+        let n = self.n as f64;
+        let (mean, std) = match self.n {
+            0 => (0.0, 0.0),
+            1 => (self.shift_s, 0.0),
+            _ => {
+                let var = (self.sum_sq_s2 - self.sum_s * self.sum_s / n) / (n - 1.0);
+                (self.shift_s + self.sum_s / n, var.max(0.0).sqrt())
+            }
+        };
         Jitter {
-            std_s: if self.n > 1 {
-                (self.m2 / (self.n - 1) as f64).sqrt()
-            } else {
-                0.0
-            },
+            mean_s: mean,
+            std_s: std,
             ..*self
         }
     }
@@ -647,4 +660,35 @@ fn judge(
         return Err(Reject::OutOfRange);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Jitter;
+
+    /// The running sums give what a two-pass mean and sample standard deviation give, on
+    /// intervals of a 1 ms message with ±50 µs of jitter over a long run (10⁶ frames).
+    #[test]
+    fn jitter_statistics_match_two_pass_ones() {
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let dts: Vec<f64> = (0..1_000_000)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                1e-3 + 1e-4 * ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
+            })
+            .collect();
+        let mut j = Jitter::default();
+        dts.iter().for_each(|&d| j.add(d));
+        let j = j.finished();
+        let n = dts.len() as f64;
+        let mean = dts.iter().sum::<f64>() / n;
+        let std = (dts.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        assert!((j.mean_s - mean).abs() < 1e-15, "{} {mean}", j.mean_s);
+        assert!((j.std_s / std - 1.0).abs() < 1e-9, "{} {std}", j.std_s);
+        assert_eq!(j.n, 1_000_000);
+        let min = dts.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(j.min_s, min);
+    }
 }

@@ -18,6 +18,8 @@ struct Slot {
     sent: u64,
     skipped: u64,
     fresh: super::secoc::FreshnessTx,
+    /// Each signal's last (value bits, raw bits): see [`codec::encode_cached`].
+    cache: Vec<Option<(u64, u64)>>,
 }
 
 /// Schedule of the messages one node transmits.
@@ -57,6 +59,7 @@ impl TxScheduler {
                 sent: 0,
                 skipped: 0,
                 fresh: Default::default(),
+                cache: vec![None; m.signals.len()],
             });
         }
         Ok(TxScheduler {
@@ -119,7 +122,10 @@ impl TxScheduler {
         out.extended = m.extended;
         out.len = m.size as u8;
         out.data = [0; 64];
-        codec::encode(m, values, &mut out.data)?;
+        match slot.as_deref_mut() {
+            Some(s) => codec::encode_cached(m, values, &mut out.data, &mut s.cache)?,
+            None => codec::encode(m, values, &mut out.data)?,
+        }
         let counter = slot.as_ref().map_or(0, |s| s.counter);
         e2e::protect(m, &mut out.data, counter);
         if let Some(auth) = &m.secoc {

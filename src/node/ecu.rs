@@ -86,8 +86,7 @@ pub struct EcuNode {
     /// The controller.
     pub ecu: Ecu,
     db: Database,
-    /// Shared, so a cycle holds it beside `&mut self` without copying its tables.
-    roles: std::sync::Arc<Resolved>,
+    roles: Resolved,
     mon: Monitor,
     out: Outbox,
     /// The BSG speed read this cycle (traced).
@@ -169,7 +168,7 @@ impl EcuNode {
             mon: Monitor::new(db, p.monitor),
             speed_read_rad_s: f64::NAN,
             db: db.clone(),
-            roles: std::sync::Arc::new(roles),
+            roles,
             cycle_s: p.ecu.ecu.cycle_s,
             last: None,
             feedback_valid: false,
@@ -183,7 +182,8 @@ impl EcuNode {
     pub fn io(&mut self, t_s: f64, bus: &mut dyn Bus, events: &mut dyn Sink<Event>) -> EcuOutputs {
         use RoleId as R;
         self.stats.io_steps += 1;
-        let roles = std::sync::Arc::clone(&self.roles);
+        // Borrowed, not copied: the table is a few kilobytes.
+        let roles = &self.roles;
         let speed_msg = roles.get(R::BsgSpeed).map_or(usize::MAX, |b| b.at.msg);
         let command_msg = roles.get(R::BenchCommand).map(|b| b.at.msg);
         let accepted_before = self.mon.counts(speed_msg).accepted;
@@ -196,15 +196,15 @@ impl EcuNode {
                 return;
             }
             if mi == Some(speed_msg) {
-                let speed = read(mon, &roles, R::BsgSpeed).unwrap_or(f64::NAN);
+                let speed = read(mon, roles, R::BsgSpeed).unwrap_or(f64::NAN);
                 // Without an actual-torque signal, the torque the ECU asks for stands in.
-                let torque = read(mon, &roles, R::BsgTorque).unwrap_or(held_torque);
+                let torque = read(mon, roles, R::BsgTorque).unwrap_or(held_torque);
                 if let Some(why) = plaus.check(t_s, speed, torque) {
                     implausible = Some(why);
                 }
             }
             if mi.is_some() && mi == command_msg {
-                command = read_code(mon, &roles, R::BenchCommand)
+                command = read_code(mon, roles, R::BenchCommand)
                     .and_then(|c| Command::from_code(f64::from(c)));
                 commands += 1;
             }
@@ -216,33 +216,33 @@ impl EcuNode {
         }
         // A second sender of the inverter's status (`second_sender = "fault"`): told once.
         let status = [R::BsgSpeed, R::InverterState];
-        let intrusion = super::take_intrusion(&mut self.mon, &roles, &status);
+        let intrusion = super::take_intrusion(&mut self.mon, roles, &status);
         let mon = &self.mon;
         let feedback_fresh = mon.counts(speed_msg).accepted > accepted_before;
         // A state code the binding does not know is no valid feedback.
-        let inv_state = read_code(mon, &roles, R::InverterState).and_then(InverterState::from_code);
-        if usable(mon, &roles, R::InverterState, t_s, true)
+        let inv_state = read_code(mon, roles, R::InverterState).and_then(InverterState::from_code);
+        if usable(mon, roles, R::InverterState, t_s, true)
             && roles.get(R::InverterState).is_some()
             && inv_state.is_none()
         {
             self.stats.state_unmapped += 1;
         }
-        let feedback_valid = usable(mon, &roles, R::BsgSpeed, t_s, false)
-            && usable(mon, &roles, R::InverterState, t_s, false)
+        let feedback_valid = usable(mon, roles, R::BsgSpeed, t_s, false)
+            && usable(mon, roles, R::InverterState, t_s, false)
             && inv_state.is_some();
-        let engine_valid = usable(mon, &roles, R::CrankSpeed, t_s, false)
-            && usable(mon, &roles, R::EngineState, t_s, false);
+        let engine_valid = usable(mon, roles, R::CrankSpeed, t_s, false)
+            && usable(mon, roles, R::EngineState, t_s, false);
         self.feedback_valid = feedback_valid;
         if !feedback_valid {
             self.stats.feedback_invalid_steps += 1;
         }
-        let rpm = |r| crate::rpm_to_rad_s(read(mon, &roles, r).unwrap_or(0.0));
+        let rpm = |r| crate::rpm_to_rad_s(read(mon, roles, r).unwrap_or(0.0));
         self.speed_read_rad_s = rpm(R::BsgSpeed);
         let inp = EcuInputs {
             bsg_speed_rad_s: self.speed_read_rad_s,
             crank_speed_rad_s: rpm(R::CrankSpeed),
             engine_running: engine_valid
-                && read_code(mon, &roles, R::EngineState) == Some(EngineState::Running.code()),
+                && read_code(mon, roles, R::EngineState) == Some(EngineState::Running.code()),
             feedback_valid,
             feedback_fresh,
             feedback_plausible: implausible.is_none(),
@@ -254,9 +254,7 @@ impl EcuNode {
         // A controller that went bus-off: disarm (the runner then sends the disarm sequence,
         // which reaches the inverter once the controller has restarted).
         let status = bus.status();
-        if status.bus_off > self.bus_status.bus_off {
-            self.stop_with(events, t_s, "bus-off");
-        }
+        let bus_off = status.bus_off > self.bus_status.bus_off;
         self.bus_status = status;
         let pre = PreView {
             status_fresh: feedback_fresh,
@@ -265,10 +263,13 @@ impl EcuNode {
                 .is_some_and(|b| self.mon.valid(b.at.msg, t_s))
                 && self.mon.valid(speed_msg, t_s),
             state: inv_state,
-            faults: read(&self.mon, &roles, R::InverterFaults),
-            dc_voltage_v: read(&self.mon, &roles, R::DcVoltage),
+            faults: read(&self.mon, roles, R::InverterFaults),
+            dc_voltage_v: read(&self.mon, roles, R::DcVoltage),
             margin: self.margin,
         };
+        if bus_off {
+            self.stop_with(events, t_s, "bus-off");
+        }
         match self.arming.step(t_s, &pre) {
             ArmDecision::Armed => {}
             ArmDecision::Arm => {

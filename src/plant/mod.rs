@@ -510,8 +510,10 @@ impl Plant {
     /// One exact substep of the two-mass belt ([`exact`]): the friction mode as for RK4, the
     /// engine torque at the midpoint angle, the Stribeck friction at the midpoint speed.
     fn substep_exact(&mut self, m_bsg: f64, h: f64) {
-        let ratio = self.mech.ratio;
-        let belt = self.mech.belt_torque_nm(&self.x) / ratio;
+        // Reciprocals instead of divisions on this path (the step is a chain of dependent
+        // operations; a division is ten times a multiplication's latency).
+        let (inv_ratio, inv_j) = (1.0 / self.mech.ratio, 1.0 / self.mech.j_bsg_kg_m2);
+        let belt = self.mech.belt_torque_nm(&self.x) * inv_ratio;
         let mode = self.friction.mode(self.x.omega_bsg_rad_s, m_bsg - belt);
         self.last_mode = mode;
         let x0 = self.x;
@@ -519,8 +521,7 @@ impl Plant {
             FrictionMode::Stuck => (true, 0.0),
             FrictionMode::Slipping(dir) => {
                 let f0 = dir * self.friction.magnitude_nm(x0.omega_bsg_rad_s);
-                let w_mid =
-                    x0.omega_bsg_rad_s + 0.5 * h * (m_bsg - belt - f0) / self.mech.j_bsg_kg_m2;
+                let w_mid = x0.omega_bsg_rad_s + 0.5 * h * (m_bsg - belt - f0) * inv_j;
                 (false, m_bsg - dir * self.friction.magnitude_nm(w_mid))
             }
         };

@@ -294,6 +294,8 @@ pub struct Summary {
     pub loop_delay_s: f64,
     /// Plant substep rate.
     pub substep_hz: f64,
+    /// How the plant was integrated (`sim.integrator`; the slip belt always on RK4).
+    pub integrator: crate::plant::params::Integrator,
     /// Things a reader must know (unstable tuning, divergence, no start).
     pub warnings: Vec<String>,
     /// Slip and span tensions, for `belt.model = "slip"`.
@@ -406,6 +408,21 @@ impl Recorder {
     }
 }
 
+/// The loop's trace sink offline: plant rows and ECU rows apart.
+struct SplitTrace {
+    plant: Vec<TraceRow>,
+    ecu: Vec<EcuRow>,
+}
+
+impl runner::Sink<TraceRecord> for SplitTrace {
+    fn push(&mut self, item: TraceRecord) {
+        match item {
+            TraceRecord::Plant(row) => self.plant.push(row),
+            TraceRecord::Ecu(row) => self.ecu.push(row),
+        }
+    }
+}
+
 /// Runs the plant and ECU nodes through the runner on a simulated clock over an in-process bus
 /// (the real-time processes' loop, with time made exact); fills the recorder's trace with the
 /// plant's rows, the ECU's columns merged in. Returns the two loops' reports and the wall time.
@@ -449,9 +466,14 @@ fn run_link(
     } else {
         (ptap.inner, etap.inner)
     };
-    let rows_per_s = 1.0 / s.sim.trace_period_s + 1.0 / s.ecu.cycle_s;
-    let mut trace: Vec<TraceRecord> =
-        Vec::with_capacity((s.scenario.duration_s * rows_per_s * 1.05) as usize + 16);
+    // Each node's rows into their own vector: an ECU row then takes its own size, not the
+    // plant row's (the enum's), and nothing is sorted out after the loop.
+    let rows = |per_s: f64| (s.scenario.duration_s * per_s * 1.05) as usize + 16;
+    let mut trace = SplitTrace {
+        plant: std::mem::take(&mut rec.trace),
+        ecu: Vec::with_capacity(rows(1.0 / s.ecu.cycle_s)),
+    };
+    trace.plant.reserve(rows(1.0 / s.sim.trace_period_s));
     let mut events: Vec<Event> = Vec::with_capacity(256);
     let cfg = RunConfig {
         start_ns: 0,
@@ -489,13 +511,8 @@ fn run_link(
     events
         .iter()
         .for_each(|e| crate::rt::process::log_event_at(e, true));
-    let mut ecu_rows: Vec<EcuRow> = Vec::new();
-    for r in trace {
-        match r {
-            TraceRecord::Plant(row) => rec.trace.push(row),
-            TraceRecord::Ecu(e) => ecu_rows.push(e),
-        }
-    }
+    rec.trace = trace.plant;
+    let ecu_rows = trace.ecu;
     rec.diverged = reports[0].exit == runner::LoopExit::Diverged;
     rec.t_fire = pnode.plant.t_fire_s();
     crate::trace::merge_ecu(&mut rec.trace, &ecu_rows);
@@ -878,6 +895,7 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
         ecu_cycle_s: s.ecu.cycle_s,
         loop_delay_s: r.loop_delay_s,
         substep_hz: s.sim.substep_hz,
+        integrator: s.sim.integrator,
         warnings,
         bus: None,
     }
