@@ -252,7 +252,7 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
     // config/identify-vendor.toml: the vendor inverter's DBC, checksum and 10 ms loop, a
     // multisine to 25 Hz for 20 s. What the ECU measures there is the sampled response of a
     // held request (src/ident/sampled.rs), and it is fitted as such: measured Ω0 +0.3 %, Ω02
-    // +0.2 %, d_L −3 %. (The continuous fit read Ω02 6.6 % high on this record: the hold's
+    // +0.3 %, d_L −3 %. (The continuous fit read Ω02 6.6 % high on this record: the hold's
     // aliases fill the anti-resonance.)
     let s = Scenario::load(Path::new("config/identify-vendor.toml"), &[]).unwrap();
     assert_eq!(s.ecu.cycle_s, 0.010);

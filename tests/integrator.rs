@@ -53,11 +53,38 @@ fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, f64)>) {
     }
 }
 
-fn summary(s: &Scenario) -> Vec<(String, f64)> {
+/// Every flag, word and warning of a summary (what must not change at all).
+fn words(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
+    match v {
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            words(&key, x, out)
+        }),
+        serde_json::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .for_each(|(i, x)| words(&format!("{prefix}[{i}]"), x, out)),
+        serde_json::Value::Bool(_) | serde_json::Value::String(_) | serde_json::Value::Null => {
+            out.push((prefix.to_string(), v.to_string()))
+        }
+        serde_json::Value::Number(_) => {}
+    }
+}
+
+type Figures = (Vec<(String, f64)>, Vec<(String, String)>);
+
+fn summary(s: &Scenario) -> Figures {
     let run = bsg_hil::sim::run(s, s.ecu.tuning).expect("runs");
-    let mut out = Vec::new();
-    flatten("", &serde_json::to_value(&run.summary).unwrap(), &mut out);
-    out
+    let v = serde_json::to_value(&run.summary).unwrap();
+    let (mut numbers, mut flags) = (Vec::new(), Vec::new());
+    flatten("", &v, &mut numbers);
+    words("", &v, &mut flags);
+    flags.retain(|(k, _)| k != "integrator");
+    (numbers, flags)
 }
 
 /// Not physics: how the run went on this machine, or the setting that differs.
@@ -83,7 +110,9 @@ fn every_shipped_scenario_on_the_exact_integrator_is_within_1_percent_of_20_khz_
             ],
         )
         .unwrap();
-        let (fast, slow) = (summary(&s), summary(&reference));
+        let ((fast, fast_flags), (slow, slow_flags)) = (summary(&s), summary(&reference));
+        // Flags (diverged, idle held, stable...), names and warnings: the same.
+        assert_eq!(fast_flags, slow_flags, "{}", path.display());
         assert_eq!(
             fast.len(),
             slow.len(),

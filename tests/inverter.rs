@@ -7,8 +7,14 @@ use std::path::Path;
 use bsg_hil::config::{Scenario, TuningKind};
 use bsg_hil::sim;
 
+/// The engine start, values passed directly, on the reference integrator (50 µs rows and
+/// dead times on its grid).
 fn run(set: &[&str]) -> (Scenario, sim::SimRun) {
-    let mut v = vec!["bus.link=direct".to_string()];
+    let mut v = vec![
+        "bus.link=direct".to_string(),
+        "sim.integrator=\"rk4\"".to_string(),
+        "sim.substep_hz=20000".to_string(),
+    ];
     v.extend(set.iter().map(|s| s.to_string()));
     let s = Scenario::load(Path::new("config/engine-start.toml"), &v).expect("loads");
     let r = sim::run(&s, TuningKind::ActiveDamping).expect("runs");

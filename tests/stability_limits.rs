@@ -10,10 +10,13 @@ use bsg_hil::config::{Scenario, TuningKind};
 use bsg_hil::ecu::limits;
 use bsg_hil::sim::{self, band};
 
-/// Speed control held for the whole run (no release), values passed directly, no fit.
+/// Speed control held for the whole run (no release), values passed directly, no fit, on the
+/// reference integrator's 50 µs grid (the delays below are placed on it).
 fn held(extra: &[String]) -> Vec<String> {
     let mut v: Vec<String> = [
         "bus.link=direct",
+        "sim.integrator=\"rk4\"",
+        "sim.substep_hz=20000",
         "ecu.fit_to_loop=false",
         "ecu.start.release_s=1.6",
         "ecu.start.timeout_s=3",

@@ -107,11 +107,27 @@ impl Scenario {
         );
         v.pos("inverter.max_torque_nm", self.inverter.max_torque_nm);
         self.inverter.validate_extras(&mut v);
+        // Periods the plant keeps in whole substeps: a remainder would be rounded away silently
+        // (a 4 kHz substep makes a 0.1 ms trace or speed report 0.25 ms, a 2.95 ms loop delay
+        // 3 ms). The ECU's and plant's cycles are checked when a run starts.
         let substep_s = 1.0 / self.sim.substep_hz;
+        let whole = |x: f64| {
+            let n = x / substep_s;
+            (n - n.round()).abs() < 1e-6 && n.round() >= 1.0
+        };
+        let why =
+            || format!("must be a whole number of plant substeps ({substep_s} s, sim.substep_hz)");
         let n = self.inverter.dead_time_s / substep_s;
-        v.check("inverter.dead_time_s", (n - n.round()).abs() < 1e-6, || {
-            format!("must be a whole number of plant substeps ({substep_s} s, sim.substep_hz)")
-        });
+        v.check("inverter.dead_time_s", (n - n.round()).abs() < 1e-6, why);
+        v.check("sim.trace_period_s", whole(self.sim.trace_period_s), why);
+        v.check(
+            "inverter.speed_report_period_s",
+            whole(self.inverter.speed_report_period_s),
+            why,
+        );
+        if self.bus.link == LinkKind::Direct && self.ecu.loop_delay_s > 0.0 {
+            v.check("ecu.loop_delay_s", whole(self.ecu.loop_delay_s), why);
+        }
         if self.inverter.dc_link.is_some() && self.vehicle.is_some() {
             v.fail(
                 "inverter.dc_link",

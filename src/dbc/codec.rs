@@ -214,8 +214,9 @@ pub fn physical_to_raw(s: &SignalDef, idx: usize, value: f64) -> Result<u64, Enc
         });
     }
     // Counters, checksums, codes and flags have factor 1 and offset 0: no division.
+    // (`+ 0.0` makes −0.0 the +0.0 the division gives: a float signal's sign bit stays clear.)
     let scaled = if s.factor == 1.0 && s.offset == 0.0 {
-        value
+        value + 0.0
     } else {
         (value - s.offset) / s.factor
     };
@@ -360,6 +361,10 @@ pub fn encode_cached(
     }
     let (mut le, mut be) = (0u64, 0u64);
     for (i, (s, c)) in m.signals.iter().zip(cache.iter_mut()).enumerate() {
+        if s.mux != Mux::Plain {
+            // Multiplexed signals without a switch (m0/m1 alone): `encode` decides.
+            return encode(m, values, data);
+        }
         let bits = values[i].to_bits();
         let raw = match *c {
             Some((b, r)) if b == bits => r,
@@ -443,7 +448,12 @@ mod tests {
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
-        for file in ["dbc/bsg_p0.dbc", "dbc/examples/acme_bsg48_mcu.dbc"] {
+        for file in [
+            "dbc/bsg_p0.dbc",
+            "dbc/examples/acme_bsg48_mcu.dbc",
+            // Floats, a 3-byte frame, a 64-bit Motorola signal, a multiplexed message.
+            "tests/dbc/foreign_mixed.dbc",
+        ] {
             let db = crate::dbc::Database::load(std::path::Path::new(file)).unwrap();
             for m in db.messages.iter().filter(|m| m.size <= 8) {
                 let mut cache = vec![None; m.signals.len()];

@@ -274,7 +274,9 @@ pub struct IdHasher(u64);
 
 impl std::hash::Hasher for IdHasher {
     fn finish(&self) -> u64 {
-        self.0
+        // The table picks buckets from the low bits, and a product's low bits depend only on
+        // the ID's low bits: fold the well-mixed high half in.
+        self.0 ^ (self.0 >> 32)
     }
     fn write(&mut self, bytes: &[u8]) {
         for &b in bytes {

@@ -53,7 +53,8 @@ pub struct TxCounts {
     pub send_errors: u64,
     /// Values clamped into a signal's range before encoding.
     pub values_clamped: u64,
-    /// Codes the DBC has no value for (kept at the last value sent), once per frame due.
+    /// Codes the DBC has no value for (kept at the last value sent): cycles in which a message
+    /// due to be sent would carry one.
     #[serde(default)]
     pub codes_unmapped: u64,
 }

@@ -737,7 +737,7 @@ impl Bound {
     pub fn to_dbc(&self, bench: f64) -> f64 {
         // Most bindings are the identity: no division then (the same value either way).
         if self.scale == 1.0 && self.offset == 0.0 {
-            return bench;
+            return bench + 0.0; // −0.0 as +0.0, as the division gives
         }
         (bench - self.offset) / self.scale
     }

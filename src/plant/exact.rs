@@ -8,9 +8,11 @@
 //! (Van Loan; nalgebra's Padé `exp`, on the stack) when the substep, the friction mode or the
 //! inertia the clutch adds changes, and cached.
 //!
-//! What is not linear is evaluated once per substep, at its midpoint, which keeps the step
-//! second-order in the nonlinear terms (the linear ones have no error at all):
-//! - the engine's net torque (gas, combustion, friction) at `θ + ω_ICE h/2`;
+//! What is not linear is evaluated once per substep, at its midpoint where it depends on the
+//! state fast, which keeps those terms second order (the linear ones have no error at all):
+//! - the engine's gas and combustion torque at `θ + ω_ICE h/2`; its friction at the speed at the
+//!   step's start (first order: it is constant beyond ±0.5 rad/s but for the viscous
+//!   0.02 N m s/rad, so this matters only as the crank starts or stops);
 //! - the BSG's Stribeck friction at the speed predicted for the midpoint (its sign from the
 //!   stick/slip mode, as with RK4);
 //! - the inverter torque is already the exact mean of its lag over the step.
@@ -244,5 +246,51 @@ mod tests {
         let x = ex.step(&x0, true, 0.0, 5.0, 0.0, std::f64::consts::PI / o02);
         assert!((x.twist_rad + 0.02).abs() < 1e-12, "{x:?}");
         assert_eq!(x.omega_bsg_rad_s, 0.0);
+    }
+
+    /// A locked clutch's inertia on the crank: the same fine RK4 check with J_ICE raised; and
+    /// switching among more keys than the cache holds (two substeps, both modes, two inertias)
+    /// gives, step for step, what a fresh discretisation of each key gives.
+    #[test]
+    fn clutch_inertia_and_cache_switching_are_exact() {
+        let m = paper();
+        let extra = 0.9;
+        let mut heavy = m;
+        heavy.j_ice_kg_m2 += extra;
+        let x0 = MechState {
+            twist_rad: 0.005,
+            omega_bsg_rad_s: 150.0,
+            omega_ice_rad_s: 60.0,
+            theta_crank_rad: 1.0,
+        };
+        let mut ex = ExactTwoMass::new(m);
+        let x = ex.step(&x0, false, extra, 2.0, 5.0, 2e-3);
+        let mut fresh = ExactTwoMass::new(heavy);
+        let y = fresh.step(&x0, false, 0.0, 2.0, 5.0, 2e-3);
+        for (a, b) in [
+            (x.twist_rad, y.twist_rad),
+            (x.omega_bsg_rad_s, y.omega_bsg_rad_s),
+            (x.omega_ice_rad_s, y.omega_ice_rad_s),
+            (x.theta_crank_rad, y.theta_crank_rad),
+        ] {
+            assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} {b}");
+        }
+        let keys = [
+            (2.5e-4, false, 0.0),
+            (2.5e-4, true, 0.0),
+            (5e-4, false, 0.0),
+            (2.5e-4, false, extra),
+            (5e-4, true, extra),
+            (2.5e-4, false, 0.0),
+        ];
+        let mut cached = ExactTwoMass::new(m);
+        let mut x = x0;
+        for k in 0..60 {
+            let (h, stuck, j) = keys[(k * 7) % keys.len()];
+            let a = cached.step(&x, stuck, j, 1.0, -3.0, h);
+            let b = ExactTwoMass::new(m).step(&x, stuck, j, 1.0, -3.0, h);
+            assert_eq!(a, b, "step {k}: h {h}, stuck {stuck}, extra {j}");
+            x = a;
+        }
     }
 }
