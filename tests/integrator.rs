@@ -87,6 +87,19 @@ fn summary(s: &Scenario) -> Figures {
     (numbers, flags)
 }
 
+/// A key file for authenticated messages (owner-only, as the loader demands).
+fn test_key() -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-keys");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("integrator.key");
+    if !f.exists() {
+        std::fs::write(&f, "000102030405060708090a0b0c0d0e0f").unwrap();
+        std::fs::set_permissions(&f, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    f
+}
+
 /// Not physics: how the run went on this machine, or the setting that differs.
 fn about_the_run(key: &str) -> bool {
     ["realtime_factor", "wall", "substep_hz", "latency", "timing"]
@@ -102,14 +115,21 @@ fn every_shipped_scenario_on_the_exact_integrator_is_within_1_percent_of_20_khz_
         if s.sim.integrator != Integrator::Exact {
             continue;
         }
-        let reference = Scenario::load(
-            &path,
-            &[
-                "sim.integrator=\"rk4\"".to_string(),
-                "sim.substep_hz=20000".to_string(),
-            ],
-        )
-        .unwrap();
+        // Authenticated messages read their key when the DBC loads: a test key for each (a
+        // clean clone has none of its own).
+        let keys: Vec<String> = s
+            .bus
+            .secoc
+            .keys()
+            .map(|m| format!("bus.secoc.{m}.key_file=\"{}\"", test_key().display()))
+            .collect();
+        let s = Scenario::load(&path, &keys).unwrap();
+        let mut ov = keys.clone();
+        ov.extend([
+            "sim.integrator=\"rk4\"".to_string(),
+            "sim.substep_hz=20000".to_string(),
+        ]);
+        let reference = Scenario::load(&path, &ov).unwrap();
         let ((fast, fast_flags), (slow, slow_flags)) = (summary(&s), summary(&reference));
         // Flags (diverged, idle held, stable...), names and warnings: the same.
         assert_eq!(fast_flags, slow_flags, "{}", path.display());

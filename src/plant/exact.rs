@@ -87,6 +87,14 @@ impl ExactTwoMass {
         }
     }
 
+    /// With the substep `h_s`'s two friction modes discretised already (no clutch), so a
+    /// real-time plant's first cycles, the breakaway among them, compute no exponential.
+    pub fn prewarmed(mut self, h_s: f64) -> Self {
+        self.discrete(h_s, true, 0.0);
+        self.discrete(h_s, false, 0.0);
+        self
+    }
+
     fn discrete(&mut self, h_s: f64, stuck: bool, extra_j_kg_m2: f64) -> &Discrete {
         let fits =
             |d: &Discrete| d.h_s == h_s && d.stuck == stuck && d.extra_j_kg_m2 == extra_j_kg_m2;

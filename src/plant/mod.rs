@@ -185,7 +185,7 @@ impl Plant {
         Plant {
             mech: TwoMass::new(s),
             exact: (s.integrator == Integrator::Exact && s.belt.model == BeltModel::TwoMass)
-                .then(|| ExactTwoMass::new(TwoMass::new(s))),
+                .then(|| ExactTwoMass::new(TwoMass::new(s)).prewarmed(1.0 / s.substep_hz)),
             friction: Stribeck::from_config(&s.friction),
             inverter: Inverter::new(&s.inverter, 1.0 / s.substep_hz),
             engine: Engine::from_config(&s.engine),
