@@ -1,8 +1,9 @@
 //! The plant: what the ECU's bus partner is in reality (inverter, BSG, belt, engine), as one
 //! pure model.
 //!
-//! [`Plant::step`] advances by an I/O period `dt` in fixed RK4 substeps of at most
-//! `1/sim.substep_hz` (≥ 10 kHz), independent of the I/O rate: the same plant serves the offline
+//! [`Plant::step`] advances by an I/O period `dt` in fixed substeps of at most `1/sim.substep_hz`
+//! (RK4 at ≥ 10 kHz; or, with `sim.integrator = "exact"`, the two-mass belt's exact step of
+//! [`exact`] at ≥ 1 kHz), independent of the I/O rate: the same plant serves the offline
 //! simulator (one call per substep or per ECU cycle) and the real-time process (one call per bus
 //! cycle). Within a substep the inverter torque is the exact mean of its first-order lag, the
 //! engine's slow states (combustion, governor) are held, and the BSG friction mode is fixed by
@@ -510,8 +511,6 @@ impl Plant {
     /// One exact substep of the two-mass belt ([`exact`]): the friction mode as for RK4, the
     /// engine torque at the midpoint angle, the Stribeck friction at the midpoint speed.
     fn substep_exact(&mut self, m_bsg: f64, h: f64) {
-        // Reciprocals instead of divisions on this path (the step is a chain of dependent
-        // operations; a division is ten times a multiplication's latency).
         let (inv_ratio, inv_j) = (1.0 / self.mech.ratio, 1.0 / self.mech.j_bsg_kg_m2);
         let belt = self.mech.belt_torque_nm(&self.x) * inv_ratio;
         let mode = self.friction.mode(self.x.omega_bsg_rad_s, m_bsg - belt);
