@@ -6,6 +6,8 @@
 //! thread under a time bound), a refusal names the key it refuses, and a run that is accepted
 //! gives a summary without NaN or infinity.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -19,19 +21,7 @@ use proptest::test_runner::{Config, TestCaseError, TestRunner};
 /// Every scenario a user or a test can start from: the shipped ones, the fixture that sets the
 /// optional keys, and the E2E-scheme scenario.
 fn scenarios() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir("config")
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.extension().is_some_and(|e| e == "toml")
-                && !p
-                    .file_name()
-                    .unwrap()
-                    .to_string_lossy()
-                    .starts_with("roles-")
-        })
-        .collect();
-    v.sort();
+    let mut v = common::shipped_scenarios();
     v.push("tests/config/optional-keys.toml".into());
     v.push("tests/dbc/e2e_schemes.toml".into());
     v

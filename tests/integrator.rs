@@ -9,81 +9,27 @@
 //! reference's own uncertainty is below this: RK4 at 40 kHz moves no figure of these scenarios
 //! by more than 0.9 % against 20 kHz (measured on the vendor loop, the most sensitive one).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use bsg_hil::config::Scenario;
 use bsg_hil::plant::params::Integrator;
 
-fn shipped() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir("config")
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.extension().is_some_and(|e| e == "toml")
-                && !p
-                    .file_name()
-                    .unwrap()
-                    .to_string_lossy()
-                    .starts_with("roles-")
-        })
-        .collect();
-    v.sort();
-    v
-}
-
-fn flatten(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, f64)>) {
-    match v {
-        serde_json::Value::Object(m) => {
-            for (k, x) in m {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, x, out);
-            }
-        }
-        serde_json::Value::Array(a) => {
-            for (i, x) in a.iter().enumerate() {
-                flatten(&format!("{prefix}[{i}]"), x, out);
-            }
-        }
-        serde_json::Value::Number(n) => out.push((prefix.to_string(), n.as_f64().unwrap())),
-        _ => {}
-    }
-}
-
-/// Every flag, word and warning of a summary (what must not change at all).
-fn words(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, String)>) {
-    match v {
-        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            words(&key, x, out)
-        }),
-        serde_json::Value::Array(a) => a
-            .iter()
-            .enumerate()
-            .for_each(|(i, x)| words(&format!("{prefix}[{i}]"), x, out)),
-        serde_json::Value::Bool(_) | serde_json::Value::String(_) | serde_json::Value::Null => {
-            out.push((prefix.to_string(), v.to_string()))
-        }
-        serde_json::Value::Number(_) => {}
-    }
-}
-
+/// A summary's figures, flattened as the sweep flattens them (`vibration.belt_nm.start`): its
+/// numbers, and everything else (flags, names, warnings) but the integrator's name.
 type Figures = (Vec<(String, f64)>, Vec<(String, String)>);
 
 fn summary(s: &Scenario) -> Figures {
     let run = bsg_hil::sim::run(s, s.ecu.tuning).expect("runs");
-    let v = serde_json::to_value(&run.summary).unwrap();
     let (mut numbers, mut flags) = (Vec::new(), Vec::new());
-    flatten("", &v, &mut numbers);
-    words("", &v, &mut flags);
-    flags.retain(|(k, _)| k != "integrator");
+    for (k, v) in bsg_hil::sweep::results::flatten(&run.summary) {
+        match v.as_f64() {
+            Some(x) => numbers.push((k, x)),
+            None if k != "integrator" => flags.push((k, v.to_string())),
+            None => {}
+        }
+    }
     (numbers, flags)
 }
 
@@ -110,7 +56,7 @@ fn about_the_run(key: &str) -> bool {
 #[test]
 fn every_shipped_scenario_on_the_exact_integrator_is_within_1_percent_of_20_khz_rk4() {
     let mut checked = Vec::new();
-    for path in shipped() {
+    for path in common::shipped_scenarios() {
         let s = Scenario::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         if s.sim.integrator != Integrator::Exact {
             continue;

@@ -321,25 +321,34 @@ pub fn encode(m: &MessageDef, values: &[f64], data: &mut [u8]) -> Result<(), Enc
         }
         let raw = physical_to_raw(s, i, values[i])?;
         if m.size <= 8 {
-            let bits = (raw & mask(s.size)) << fast_shift(s);
-            if s.little_endian {
-                le |= bits;
-            } else {
-                be |= bits;
-            }
+            place(s, raw, &mut le, &mut be);
         } else {
             insert_raw(s, raw, data, m.size);
         }
     }
     if m.size <= 8 {
-        let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
-        let mut out = [0u8; 8];
-        for k in 0..8 {
-            out[k] = l[k] | b[k];
-        }
-        store8(&mut data[..m.size], out);
+        store_words(&mut data[..m.size], le, be);
     }
     Ok(())
+}
+
+/// Places a signal's raw bits into the word of its byte order (classic frames: the payload
+/// built in two registers, Intel and Motorola, its signals not overlapping).
+#[inline]
+fn place(s: &SignalDef, raw: u64, le: &mut u64, be: &mut u64) {
+    let bits = (raw & mask(s.size)) << fast_shift(s);
+    if s.little_endian {
+        *le |= bits;
+    } else {
+        *be |= bits;
+    }
+}
+
+/// Writes the two words of [`place`] as the payload's bytes (`data`: the message's size).
+#[inline]
+fn store_words(data: &mut [u8], le: u64, be: u64) {
+    let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
+    store8(data, std::array::from_fn(|k| l[k] | b[k]));
 }
 
 /// [`encode`] for a node that sends the same message cycle after cycle: `cache` holds each
@@ -374,19 +383,9 @@ pub fn encode_cached(
                 r
             }
         };
-        let placed = (raw & mask(s.size)) << fast_shift(s);
-        if s.little_endian {
-            le |= placed;
-        } else {
-            be |= placed;
-        }
+        place(s, raw, &mut le, &mut be);
     }
-    let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
-    let mut out = [0u8; 8];
-    for k in 0..8 {
-        out[k] = l[k] | b[k];
-    }
-    store8(&mut data[..m.size], out);
+    store_words(&mut data[..m.size], le, be);
     Ok(())
 }
 

@@ -259,17 +259,7 @@ impl Release {
 mod tests {
     use super::*;
 
-    fn belt() -> TwoMass {
-        // The paper's Table 1 drive (crank side), as config/engine-start.toml has it.
-        let r_ice = 0.0753;
-        TwoMass {
-            j_bsg_kg_m2: 0.003,
-            j_ice_kg_m2: 0.12,
-            ratio: r_ice / 0.0316,
-            k_t_nm_rad: 47520.0 * r_ice * r_ice,
-            d_t_nms_rad: 10.0 * r_ice * r_ice,
-        }
-    }
+    use crate::plant::belt::paper_table_1 as belt;
 
     /// The ramp goes linearly from the last request to zero in `ramp_s`; a step is zero at once.
     #[test]

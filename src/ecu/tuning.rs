@@ -371,7 +371,7 @@ pub fn eigenvalues(m: DMatrix<f64>) -> Result<Vec<(f64, f64)>, TuningError> {
 }
 
 /// exp of the augmented matrix [[A, B], [0, 0]] t: returns (Φ(t), Γ(t)).
-fn zoh(
+pub(crate) fn zoh(
     a: &DMatrix<f64>,
     b: &DVector<f64>,
     t: f64,

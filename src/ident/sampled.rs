@@ -23,6 +23,7 @@ use nalgebra::{DMatrix, DVector};
 use rustfft::num_complex::Complex;
 
 use super::fit::{Known, NP};
+use crate::ecu::tuning::zoh;
 
 /// The sampled response at each of `f_hz` for parameters `p` (as [`super::fit::model`]'s) on a
 /// loop of `k.sample_s` (> 0).
@@ -40,8 +41,10 @@ pub fn responses(p: &[f64; NP], k: &Known, f_hz: &[f64]) -> Vec<Complex<f64>> {
     let tau = p[5].max(0.0);
     let m = (tau / t).floor();
     let eps = tau - m * t;
-    let (phi_a, gamma0) = held(&a, &b, t - eps);
-    let (phi_b, gamma_eps) = held(&a, &b, eps);
+    let (Ok((phi_a, gamma0)), Ok((phi_b, gamma_eps))) = (zoh(&a, &b, t - eps), zoh(&a, &b, eps))
+    else {
+        return vec![Complex::new(f64::NAN, f64::NAN); f_hz.len()];
+    };
     let phi = &phi_a * &phi_b;
     let gamma1 = &phi_a * &gamma_eps;
     let to_c = |x: f64| Complex::new(x, 0.0);
@@ -63,19 +66,6 @@ pub fn responses(p: &[f64; NP], k: &Known, f_hz: &[f64]) -> Vec<Complex<f64>> {
             }
         })
         .collect()
-}
-
-/// `(e^{Ah}, ∫₀^h e^{Aσ} dσ B)` from the exponential of the augmented matrix.
-fn held(a: &DMatrix<f64>, b: &DVector<f64>, h: f64) -> (DMatrix<f64>, DVector<f64>) {
-    let n = a.nrows();
-    let mut m = DMatrix::zeros(n + 1, n + 1);
-    m.view_mut((0, 0), (n, n)).copy_from(&(a * h));
-    m.view_mut((0, n), (n, 1)).copy_from(&(b * h));
-    let e = m.exp();
-    (
-        e.view((0, 0), (n, n)).into_owned(),
-        e.view((0, n), (n, 1)).column(0).into_owned(),
-    )
 }
 
 /// A, B, C of the crank-side model (input: the torque at the crank side; output: ω₁ after the

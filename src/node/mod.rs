@@ -99,11 +99,6 @@ impl<const N: usize> Fields<N> {
         }
     }
 
-    /// Whether a role is to be filled in (present, and its message due).
-    pub fn wants(&self, roles: &Resolved, r: RoleId) -> bool {
-        roles.get(r).is_some_and(|b| self.due.contains(b.at.msg))
-    }
-
     /// A bench value for a role, converted to the DBC's units (nothing for an absent role).
     pub fn value(&mut self, roles: &Resolved, r: RoleId, bench: f64) {
         if let Some(b) = roles.get(r).filter(|b| self.due.contains(b.at.msg)) {

@@ -109,3 +109,17 @@ impl TwoMass {
         (o01, o02, (o01 * o01 + o02 * o02).sqrt())
     }
 }
+
+/// The paper's Table 1 drive, as `config/engine-start.toml` has it (unit tests of the modules
+/// that take a [`TwoMass`]).
+#[cfg(test)]
+pub(crate) fn paper_table_1() -> TwoMass {
+    let r_ice = 0.0753;
+    TwoMass {
+        j_bsg_kg_m2: 0.003,
+        j_ice_kg_m2: 0.12,
+        ratio: r_ice / 0.0316,
+        k_t_nm_rad: 47_520.0 * r_ice * r_ice,
+        d_t_nms_rad: 10.0 * r_ice * r_ice,
+    }
+}

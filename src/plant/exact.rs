@@ -162,16 +162,7 @@ fn discretise(m: &TwoMass, h_s: f64, stuck: bool, extra_j_kg_m2: f64) -> Discret
 mod tests {
     use super::*;
 
-    fn paper() -> TwoMass {
-        let r_ice = 0.0753;
-        TwoMass {
-            j_bsg_kg_m2: 0.003,
-            j_ice_kg_m2: 0.12,
-            ratio: r_ice / 0.0316,
-            k_t_nm_rad: 47_520.0 * r_ice * r_ice,
-            d_t_nms_rad: 10.0 * r_ice * r_ice,
-        }
-    }
+    use crate::plant::belt::paper_table_1 as paper;
 
     /// Free vibration from a twist, no torques: the analytic solution of the undamped case is a
     /// cosine at Ω0 about the common motion; with damping, the energy decays at the rate the

@@ -21,3 +21,22 @@ impl Rng {
         (0..n).map(|_| self.next() as u8).collect()
     }
 }
+
+/// The shipped scenarios (`config/*.toml` but the role maps `roles-*.toml`), sorted.
+#[allow(dead_code)] // not every test file uses every helper
+pub fn shipped_scenarios() -> Vec<std::path::PathBuf> {
+    let mut v: Vec<std::path::PathBuf> = std::fs::read_dir("config")
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "toml")
+                && !p
+                    .file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("roles-")
+        })
+        .collect();
+    v.sort();
+    v
+}
