@@ -2,26 +2,56 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Wake-up latency histogram: 1 µs bins to 20 ms, one overflow bin. Fixed size, no allocation
-/// after construction.
+/// Wake-up latency histogram, log-linear as HdrHistogram's: 1 µs bins below 128 µs, then 128
+/// bins per octave (each at most 1/128 of its value wide) to 2 s, one overflow bin. 15 KB, fixed
+/// size, no allocation after construction. (It was 20 000 bins of 1 µs: 160 KB written per
+/// loop, a tenth of an offline run's loop, and three passes over them for the quantiles.)
 #[derive(Clone)]
 pub struct LatencyHistogram {
-    /// Zeroed pages from the allocator (calloc), touched only where latencies fall: a run
-    /// starts without writing 160 KB.
     bins: Box<[u64]>,
     n: u64,
     max_ns: i64,
     sum_ns: i128,
 }
 
-const HIST_BINS: usize = 20_000;
+/// Bins of 1 µs below `SUB` µs, and `SUB` bins in each octave above.
+const SUB_BITS: u32 = 7;
+const SUB: u64 = 1 << SUB_BITS;
+/// Octaves above the linear part: to 2^(SUB_BITS + OCTAVES) µs ≈ 2.1 s.
+const OCTAVES: u32 = 14;
+const HIST_BINS: usize = (SUB as usize) * (OCTAVES as usize + 1);
+
+/// The bin of `us` microseconds (`HIST_BINS`: overflow).
+fn bin_of(us: u64) -> usize {
+    if us < SUB {
+        return us as usize;
+    }
+    let k = 63 - us.leading_zeros(); // floor(log2 us) >= SUB_BITS
+    let octave = k - SUB_BITS;
+    if octave >= OCTAVES {
+        return HIST_BINS;
+    }
+    let sub = (us >> octave) - SUB; // 0..SUB
+    (SUB as usize) * (octave as usize + 1) + sub as usize
+}
+
+/// The upper edge of bin `i` (not the overflow bin), µs.
+fn upper_edge_us(i: usize) -> f64 {
+    let sub = SUB as usize;
+    if i < sub {
+        return (i + 1) as f64;
+    }
+    let octave = (i / sub - 1) as u32;
+    let start = (SUB + (i % sub) as u64) << octave;
+    (start + (1 << octave)) as f64
+}
 
 /// Summary of a histogram.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Default)]
 pub struct LatencySummary {
     /// Samples.
     pub n: u64,
-    /// Median, µs (bin resolution 1 µs).
+    /// Median, µs (bin resolution 1 µs below 128 µs, 1/128 of the value above).
     pub p50_us: f64,
     /// 99th percentile, µs.
     pub p99_us: f64,
@@ -49,8 +79,7 @@ impl LatencyHistogram {
     #[inline]
     pub fn add(&mut self, latency_ns: i64) {
         let l = latency_ns.max(0);
-        let bin = ((l / 1000) as usize).min(HIST_BINS);
-        self.bins[bin] += 1;
+        self.bins[bin_of((l / 1000) as u64)] += 1;
         self.n += 1;
         self.max_ns = self.max_ns.max(l);
         self.sum_ns += i128::from(l);
@@ -65,12 +94,13 @@ impl LatencyHistogram {
         for (i, &c) in self.bins.iter().enumerate() {
             acc += c;
             if acc >= target {
-                // Bin i holds [i, i+1) µs; report its upper edge (conservative), the max for
+                // Report the bin's upper edge (conservative), never above the max; the max for
                 // the overflow bin.
+                let max_us = self.max_ns as f64 / 1e3;
                 return if i == HIST_BINS {
-                    self.max_ns as f64 / 1e3
+                    max_us
                 } else {
-                    ((i + 1) as f64).min(self.max_ns as f64 / 1e3)
+                    upper_edge_us(i).min(max_us)
                 };
             }
         }
@@ -124,5 +154,49 @@ mod tests {
         assert!((s.max_us - 99.5).abs() < 1e-9);
         h.add(1_000_000_000);
         assert_eq!(h.summary().max_us, 1e6);
+    }
+
+    /// Every bin holds the values it claims, edge to edge, and the quantiles of a wide spread
+    /// of latencies (1 µs to 2 s, the top of the bins) are the exact order statistics' within the bin width: at most
+    /// 1 µs below 128 µs, 1/128 of the value above, never below it (the upper edge is reported).
+    #[test]
+    fn log_linear_bins_bound_the_exact_quantiles() {
+        for us in 0..(1u64 << 22) {
+            let b = bin_of(us);
+            if b < HIST_BINS {
+                assert!((us as f64) < upper_edge_us(b), "{us} above bin {b}");
+                assert!(
+                    b == 0 || us as f64 >= upper_edge_us(b - 1),
+                    "{us} below bin {b}"
+                );
+            } else {
+                assert!(us >= SUB << OCTAVES);
+            }
+        }
+        let mut h = LatencyHistogram::default();
+        let mut v: Vec<i64> = Vec::new();
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        for _ in 0..100_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            // Log-uniform from 1 µs to ~1.96 s.
+            let e = (state >> 11) as f64 / (1u64 << 53) as f64 * 20.9;
+            let ns = (1000.0 * e.exp2()) as i64;
+            v.push(ns);
+            h.add(ns);
+        }
+        v.sort_unstable();
+        let s = h.summary();
+        for (q, got) in [(0.5, s.p50_us), (0.99, s.p99_us), (0.999, s.p999_us)] {
+            let k = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+            let exact = v[k] as f64 / 1e3;
+            let width = if exact < 128.0 { 1.0 } else { exact / 128.0 };
+            assert!(
+                got >= exact.floor() && got <= exact + width + 1e-9,
+                "q {q}: {got} vs {exact}"
+            );
+        }
+        assert_eq!(s.max_us, *v.last().unwrap() as f64 / 1e3);
     }
 }
