@@ -84,9 +84,11 @@ fn the_nominal_belt_and_the_tunings_from_it() {
 }
 
 /// `--set` keys for a plant whose belt stiffness is `f` × nominal (damping (2 − f) ×) while the
-/// ECU assumes the nominal belt, identified with `signal`. A sweep visits each frequency once, a
-/// fifth of the multisine's energy per bin: the chirp is offered at 20 s (README "Identifying
-/// the belt").
+/// ECU assumes the nominal belt, identified with `signal` as offered (README "Identifying the
+/// belt"): a sweep visits each frequency once, a fifth of the multisine's energy per bin, so it
+/// runs 20 s; it puts its whole amplitude on the belt mode as it passes it, so at 2 N m (5 N m
+/// swings the stiffer belt past what the BSG can put in); the PRBS, whose power is the
+/// multisine's twice over at the same peak, at 4 N m.
 fn belt_off(signal: &str, f: f64) -> Vec<String> {
     let mut set = vec![
         format!("ecu.identify.signal={signal}"),
@@ -98,6 +100,10 @@ fn belt_off(signal: &str, f: f64) -> Vec<String> {
     if signal == "chirp" {
         set.push("ecu.identify.duration_s=20".into());
         set.push("scenario.duration_s=22".into());
+        set.push("ecu.identify.amplitude_nm=2".into());
+    }
+    if signal == "prbs" {
+        set.push("ecu.identify.amplitude_nm=4".into());
     }
     set
 }
@@ -153,9 +159,8 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
 #[test]
 fn the_stiffer_belt_identified_at_an_idle_clear_of_the_second_order() {
     // What the warning proposes: the same plant at a 1000 rpm idle (second order 33.3 Hz, 37 %
-    // above Ω0): no warning, and the damping within 20 % with the multisine and the PRBS. The
-    // chirp (20 s, as offered) holds Ω0 and Ω02; its damping is not yet within 20 % (+53 %
-    // measured here: README "Identifying the belt", not yet).
+    // above Ω0): no warning, and the damping within 20 % with each excitation as offered (the
+    // chirp at 2 N m for 20 s, the PRBS at 4 N m; both analysed in 4 s segments).
     for signal in ["multisine", "chirp", "prbs"] {
         let mut set = belt_off(signal, 1.3);
         set.push("engine.idle_speed_rpm=1000".into());
@@ -167,9 +172,7 @@ fn the_stiffer_belt_identified_at_an_idle_clear_of_the_second_order() {
         );
         assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
         assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
-        if signal != "chirp" {
-            assert!(rel(id.belt_damping_n_s_m, D_L * 0.7) < 0.2, "{what}");
-        }
+        assert!(rel(id.belt_damping_n_s_m, D_L * 0.7) < 0.2, "{what}");
         assert!(id.warnings.is_empty(), "{what}: {:?}", id.warnings);
         assert!(
             (id.crank_speed_rpm - 1000.0).abs() < 30.0,
@@ -226,11 +229,10 @@ fn with_measurement_noise_and_a_coarser_speed_report() {
     // 0.25 rpm without noise). The engine's firing is the larger disturbance at idle: the
     // bounds stay those of the noiseless plant, and the coherence is reported.
     for signal in ["multisine", "chirp", "prbs"] {
-        let set = vec![
-            format!("ecu.identify.signal={signal}"),
-            "inverter.speed_noise_rpm=3".into(),
-            "inverter.speed_resolution_rpm=1".into(),
-        ];
+        // Each as offered, on the nominal belt.
+        let mut set = belt_off(signal, 1.0);
+        set.push("inverter.speed_noise_rpm=3".into());
+        set.push("inverter.speed_resolution_rpm=1".into());
         let (s, id) = identify(&set);
         let (o0, o02) = truth(&s);
         let what = format!(
@@ -273,4 +275,53 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
         id.loop_delay_s
     );
     assert_active_damping_tuning_close(&s, &id);
+}
+
+#[test]
+fn a_sweep_that_swings_the_belt_beyond_what_the_bsg_can_put_in_is_told() {
+    // The stiffer belt at a 1000 rpm idle (clear of the second order), chirp of 20 s. The
+    // expectation is the plant's own belt torque: the excitation's share of it is the run with
+    // the chirp less the same run with a chirp too small to matter (the runs are deterministic;
+    // at 2 N m the belt is linear, see below), over the excitation's window.
+    let base = {
+        let mut set = belt_off("chirp", 1.3);
+        set.push("engine.idle_speed_rpm=1000".into());
+        set
+    };
+    let with_amplitude = |a: f64| {
+        let mut set = base.clone();
+        set.push(format!("ecu.identify.amplitude_nm={a}"));
+        let s = scenario(&set);
+        let run = bsg_hil::sim::run(&s, s.ecu.tuning).unwrap();
+        let id = ident::identify(&s, &run.ecu_trace).unwrap();
+        (run.trace, id)
+    };
+    let (quiet, _) = with_amplitude(0.01);
+    let (trace, id) = with_amplitude(2.0);
+    let [from, to] = id.window_s;
+    let truth = trace
+        .iter()
+        .zip(&quiet)
+        .filter(|(r, _)| r.t_s >= from && r.t_s < to)
+        .map(|(r, q)| (r.belt_torque_nm - q.belt_torque_nm).abs())
+        .fold(0.0, f64::max);
+    // Within 15 %: the model's peak goes with the inverse of its fitted damping (+11 % here),
+    // and it leaves out the ECU's feedback on the response.
+    assert!(
+        rel(id.belt_torque_swing_nm, truth) < 0.15,
+        "predicted ±{} N m, the plant's ±{truth}",
+        id.belt_torque_swing_nm
+    );
+    assert!(id.warnings.is_empty(), "{:?}", id.warnings);
+    // At 5 N m the sweep swings the belt past the BSG's ±M_max i (the two-mass belt to ±300 N m,
+    // the BSG stalling on its dry friction at the mode): said, with the amplitude to use.
+    let (_, id5) = with_amplitude(5.0);
+    assert!(id5.belt_torque_swing_nm > id5.belt_torque_capacity_nm);
+    assert!(
+        id5.warnings
+            .iter()
+            .any(|w| w.contains("lower ecu.identify.amplitude_nm")),
+        "{:?}",
+        id5.warnings
+    );
 }

@@ -26,7 +26,7 @@ pub enum Signal {
 
 /// `[ecu.identify]`: the excitation the ECU adds once the engine idles.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
+#[serde(from = "RawIdentifyConfig")]
 pub struct IdentifyConfig {
     /// The signal.
     pub signal: Signal,
@@ -39,21 +39,59 @@ pub struct IdentifyConfig {
     /// Length of the excitation.
     pub duration_s: f64,
     /// Wait after the release before it begins (the release's transient settles).
-    #[serde(default = "default_settle")]
     pub settle_s: f64,
     /// Multisine period (its frequency grid is 1 / period); the analysis' segment length.
-    #[serde(default = "default_period")]
     pub period_s: f64,
     /// PRBS: the LFSR's seed (non-zero).
-    #[serde(default = "default_seed")]
     pub seed: u32,
+}
+
+/// `[ecu.identify]` as written: `period_s` defaults by signal.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawIdentifyConfig {
+    signal: Signal,
+    amplitude_nm: f64,
+    f_min_hz: f64,
+    f_max_hz: f64,
+    duration_s: f64,
+    #[serde(default = "default_settle")]
+    settle_s: f64,
+    period_s: Option<f64>,
+    #[serde(default = "default_seed")]
+    seed: u32,
+}
+
+impl From<RawIdentifyConfig> for IdentifyConfig {
+    fn from(r: RawIdentifyConfig) -> Self {
+        IdentifyConfig {
+            signal: r.signal,
+            amplitude_nm: r.amplitude_nm,
+            f_min_hz: r.f_min_hz,
+            f_max_hz: r.f_max_hz,
+            duration_s: r.duration_s,
+            settle_s: r.settle_s,
+            period_s: r.period_s.unwrap_or(default_period(r.signal)),
+            seed: r.seed,
+        }
+    }
 }
 
 fn default_settle() -> f64 {
     1.0
 }
-fn default_period() -> f64 {
-    2.0
+
+/// The analysis' segment when `period_s` is not given: the multisine's 2 s period; 4 s for the
+/// sweep and the PRBS, which are not periodic in a segment: a segment's speed then carries the
+/// response to the torque of the one before, and the belt mode (half-power width about 0.4 Hz on
+/// the stiffer belt, ringing for about a second) smeared over 0.5 Hz bins reads its damping
+/// high (measured on the stiffer belt at 1000 rpm: PRBS +15 % with 2 s, +5 % with 4 s; chirp
+/// at 2 N m +22 % and +11 %).
+pub fn default_period(signal: Signal) -> f64 {
+    match signal {
+        Signal::Multisine => 2.0,
+        Signal::Chirp | Signal::Prbs => 4.0,
+    }
 }
 fn default_seed() -> u32 {
     0x5A5A

@@ -140,6 +140,28 @@ pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
         / ((one + s * k.torque_lag_s) * (one + s * k.speed_filter_s))
 }
 
+/// The belt torque at the crank per N m of torque request at `f_hz` (continuous, with the
+/// inverter's torque lag and the loop's delay), for parameters `p`: with the crank-side BSG
+/// torque M₁ = i M, the belt carries z·C / (J₁ s (C + z) + z C) · M₁, z = d_T + k_T/s the belt's
+/// impedance and C the crank's.
+pub fn belt_torque_model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
+    let s = Complex::new(0.0, 2.0 * std::f64::consts::PI * f_hz);
+    let (j1, j2, kt, dt, bc, tau) = (
+        p[0].exp(),
+        p[1].exp(),
+        p[2].exp(),
+        p[3].exp(),
+        p[4].exp(),
+        p[5],
+    );
+    let (kc, gc, tg) = (p[6].exp(), p[7].exp(), p[8].exp());
+    let one = Complex::new(1.0, 0.0);
+    let z = dt + kt / s;
+    let crank = j2 * s + bc + kc / s + gc / (one + s * tg);
+    k.ratio * z * crank / (j1 * s * (crank + z) + z * crank) * (-s * tau).exp()
+        / (one + s * k.torque_lag_s)
+}
+
 /// The response the fit compares with the measurement at each of `f_hz`: the sampled one on a
 /// loop of `k.sample_s`, else the continuous [`model`].
 pub fn responses(p: &[f64; NP], k: &Known, f_hz: &[f64]) -> Vec<Complex<f64>> {

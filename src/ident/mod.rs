@@ -13,6 +13,7 @@ pub mod bode;
 pub mod fit;
 pub mod frf;
 pub mod sampled;
+pub mod swing;
 
 use serde::Serialize;
 
@@ -108,7 +109,14 @@ pub struct Identification {
     pub analysis_s: f64,
     /// The engine's mean crank speed over the excitation, rpm.
     pub crank_speed_rpm: f64,
-    /// Where the result is less sure than its bounds say (an engine order on the belt mode).
+    /// The largest belt torque at the crank the excitation drives in the identified (linear)
+    /// model, N m ([`swing`]).
+    pub belt_torque_swing_nm: f64,
+    /// What the BSG can put into the belt: its torque limit times the pulley ratio, N m at the
+    /// crank. A swing above it is beyond the belt's linear range (a real belt slips there).
+    pub belt_torque_capacity_nm: f64,
+    /// Where the result is less sure than its bounds say (an engine order on the belt mode, a
+    /// swing beyond the belt's linear range).
     pub warnings: Vec<String>,
 }
 
@@ -135,6 +143,27 @@ pub fn order_warnings(crank_rpm: f64, omega0_rad_s: f64) -> Vec<String> {
             )
         })
         .collect()
+}
+
+/// A warning when the excitation swung the belt beyond what the BSG can put into it (see
+/// [`swing`]): the response is then not the small-signal one, and a real belt slips.
+pub fn swing_warning(
+    swing_nm: f64,
+    capacity_nm: f64,
+    cfg: &crate::ecu::excitation::IdentifyConfig,
+) -> Option<String> {
+    (swing_nm > capacity_nm).then(|| {
+        format!(
+            "the excitation swings the belt torque to ±{swing_nm:.0} N m at the crank (the identified model's response to it), beyond the ±{capacity_nm:.0} N m the BSG can put into it: a real belt slips there and the response is not linear (the damping reads high); lower ecu.identify.amplitude_nm (now {} N m) to about {:.1} N m{}",
+            cfg.amplitude_nm,
+            cfg.amplitude_nm * 0.8 * capacity_nm / swing_nm,
+            if cfg.signal == crate::ecu::excitation::Signal::Chirp {
+                ", or use the multisine, which spreads its amplitude over the band"
+            } else {
+                ""
+            }
+        )
+    })
 }
 
 /// The scenario with `[ecu.assumed]` set to what was identified.
@@ -223,7 +252,10 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let band: Vec<f64> = frf.coherence.clone();
     let crank_rpm =
         crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64 / p.model.ratio);
-    let warnings = order_warnings(crank_rpm, f.omega0_rad_s.value);
+    let mut warnings = order_warnings(crank_rpm, f.omega0_rad_s.value);
+    let swing = swing::predicted_swing_nm(&r, dt, &fit::params(&f.model, p.model.ratio), &known);
+    let capacity = p.max_torque_nm * p.model.ratio;
+    warnings.extend(swing_warning(swing, capacity, &cfg));
     Ok(Identification {
         scenario: s.scenario.name.clone(),
         omega0_rad_s: f.omega0_rad_s.value,
@@ -252,6 +284,8 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         frf,
         analysis_s: t0.elapsed().as_secs_f64(),
         crank_speed_rpm: crank_rpm,
+        belt_torque_swing_nm: swing,
+        belt_torque_capacity_nm: capacity,
         warnings,
     })
 }
