@@ -108,25 +108,37 @@ fn belt_off(signal: &str, f: f64) -> Vec<String> {
     set
 }
 
+/// The active-damping tuning of the plant as it truly is (the ECU assuming the true belt).
+fn true_tuning(set: &[String], f: f64) -> bsg_hil::ecu::tuning::Tuning {
+    let mut set = set.to_vec();
+    set.push(format!("ecu.assumed.belt_stiffness_n_m={}", K_L * f));
+    set.push(format!(
+        "ecu.assumed.belt_damping_n_s_m={}",
+        D_L * (2.0 - f)
+    ));
+    ident::tunings(&scenario(&set)).unwrap().active_damping
+}
+
 #[test]
 fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
-    // the nominal belt. Measured bounds (README "Identifying the belt"): Ω0 within 1 % and Ω02
-    // within 2 % for the multisine and the PRBS (10 s), within 3 % for the chirp (20 s); the
-    // damping within 20 % on the softer belt; on the stiffer one a warning that the engine's
-    // second order sits on its mode (the next test identifies it clear of it).
+    // the nominal belt, at identify.toml's 1000 rpm idle (the second order clear of the mode).
+    // Measured bounds (README "Identifying the belt"): Ω0 within 1 %, Ω02 within 2 % for the
+    // multisine and the PRBS and 3 % for the chirp, the damping within 20 %, the active-damping
+    // tuning from the identified plant within 5 % of the true plant's; nothing warned.
     for signal in ["multisine", "chirp", "prbs"] {
         for f in [0.7, 1.3] {
             let set = belt_off(signal, f);
             let (s, id) = identify(&set);
             let (o0, o02) = truth(&s);
             let what = format!(
-                "{signal} k×{f}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
-                id.omega0_rad_s, id.omega02_rad_s
+                "{signal} k×{f}: Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
+                id.omega0_rad_s, id.omega02_rad_s, id.belt_damping_n_s_m
             );
             assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
             let tol = if signal == "chirp" { 0.03 } else { 0.02 };
             assert!(rel(id.omega02_rad_s, o02) < tol, "{what}");
+            assert!(rel(id.belt_damping_n_s_m, D_L * (2.0 - f)) < 0.2, "{what}");
             // The design it proposes moves with the truth, away from the assumption.
             let (a0, a02) = (id.assumed_omega0_rad_s, id.assumed_omega02_rad_s);
             assert!(
@@ -137,48 +149,49 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
                 (id.omega0_rad_s - o0).abs() < 0.1 * (a0 - o0).abs(),
                 "{what}"
             );
-            if f < 1.0 {
-                assert!(
-                    rel(id.belt_damping_n_s_m, D_L * (2.0 - f)) < 0.2,
-                    "{what}: d_L {}",
-                    id.belt_damping_n_s_m
-                );
-            }
-            // The stiffer belt's mode (24.4 Hz) sits beside the second order at 800 rpm
-            // (26.7 Hz): said; the softer one's (17.9 Hz) is clear of it.
-            assert_eq!(
-                id.warnings.len(),
-                usize::from(f > 1.0),
-                "{what}: {:?}",
-                id.warnings
+            let (a, t) = (&id.tunings.active_damping, true_tuning(&set, f));
+            assert!(
+                rel(a.kc_nms_rad, t.kc_nms_rad) < 0.05,
+                "{what}: {a:?} vs {t:?}"
+            );
+            assert!(rel(a.tc_s, t.tc_s) < 0.05, "{what}: {a:?} vs {t:?}");
+            assert!(id.warnings.is_empty(), "{what}: {:?}", id.warnings);
+            assert!(
+                (id.crank_speed_rpm - 1000.0).abs() < 30.0,
+                "{}",
+                id.crank_speed_rpm
             );
         }
     }
 }
 
 #[test]
-fn the_stiffer_belt_identified_at_an_idle_clear_of_the_second_order() {
-    // What the warning proposes: the same plant at a 1000 rpm idle (second order 33.3 Hz, 37 %
-    // above Ω0): no warning, and the damping within 20 % with each excitation as offered (the
-    // chirp at 2 N m for 20 s, the PRBS at 4 N m; both analysed in 4 s segments).
+fn an_engine_order_on_the_belt_mode_is_told_with_the_idle_to_use() {
+    // The stiffer belt (Ω0 24.4 Hz) at the start's 800 rpm idle: the second order (26.7 Hz)
+    // sits 9 % above the mode, where the firing alone swings the BSG between 500 and 3250 rpm
+    // and any excitation stalls it on its dry friction twice a period: no small-signal damping
+    // to read (measured −33 / −45 / +28 %). Ω0 and Ω02 hold; the warning says so and proposes
+    // an idle that moves the order 25 % above Ω0.
     for signal in ["multisine", "chirp", "prbs"] {
         let mut set = belt_off(signal, 1.3);
-        set.push("engine.idle_speed_rpm=1000".into());
+        set.push("engine.idle_speed_rpm=800".into());
         let (s, id) = identify(&set);
         let (o0, o02) = truth(&s);
         let what = format!(
-            "{signal}: Ω0 {} vs {o0}, Ω02 {} vs {o02}, d_L {}",
-            id.omega0_rad_s, id.omega02_rad_s, id.belt_damping_n_s_m
+            "{signal}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
+            id.omega0_rad_s, id.omega02_rad_s
         );
         assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
         assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
-        assert!(rel(id.belt_damping_n_s_m, D_L * 0.7) < 0.2, "{what}");
-        assert!(id.warnings.is_empty(), "{what}: {:?}", id.warnings);
+        assert_eq!(id.warnings.len(), 1, "{what}: {:?}", id.warnings);
+        let w = &id.warnings[0];
         assert!(
-            (id.crank_speed_rpm - 1000.0).abs() < 30.0,
-            "{}",
-            id.crank_speed_rpm
+            w.contains("second order") && w.contains("damping does not"),
+            "{w}"
         );
+        // 1.25 Ω0 / (2 × 2π) × 60: the idle it proposes, from the identified Ω0.
+        let proposed = 1.25 * id.omega0_rad_s / (2.0 * std::f64::consts::PI) * 60.0 / 2.0;
+        assert!(w.contains(&format!("{proposed:.0} rpm")), "{w}");
     }
 }
 
@@ -279,15 +292,11 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
 
 #[test]
 fn a_sweep_that_swings_the_belt_beyond_what_the_bsg_can_put_in_is_told() {
-    // The stiffer belt at a 1000 rpm idle (clear of the second order), chirp of 20 s. The
+    // The stiffer belt at identify.toml's 1000 rpm idle, chirp of 20 s. The
     // expectation is the plant's own belt torque: the excitation's share of it is the run with
     // the chirp less the same run with a chirp too small to matter (the runs are deterministic;
     // at 2 N m the belt is linear, see below), over the excitation's window.
-    let base = {
-        let mut set = belt_off("chirp", 1.3);
-        set.push("engine.idle_speed_rpm=1000".into());
-        set
-    };
+    let base = belt_off("chirp", 1.3);
     let with_amplitude = |a: f64| {
         let mut set = base.clone();
         set.push(format!("ecu.identify.amplitude_nm={a}"));

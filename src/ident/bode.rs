@@ -62,13 +62,18 @@ pub fn plot(path: &Path, id: &Identification, known: &fit::Known) -> Result<(), 
         (id.omega0_rad_s / (2.0 * std::f64::consts::PI), "Ω0"),
     ];
     type Get = fn(rustfft::num_complex::Complex<f64>) -> f64;
-    let rows: [(&str, Get); 2] = [
-        ("|G| [dB re 1 rad/s per N m]", |c| {
-            20.0 * c.norm().max(1e-300).log10()
-        }),
-        ("phase [deg]", |c| c.arg().to_degrees()),
+    use plotters::chart::SeriesLabelPosition as Pos;
+    // The legend where a two-mass response leaves room: below the resonance's flank in the
+    // magnitude, above the low-frequency phase.
+    let rows: [(&str, Get, Pos); 2] = [
+        (
+            "|G| [dB re 1 rad/s per N m]",
+            |c| 20.0 * c.norm().max(1e-300).log10(),
+            Pos::LowerRight,
+        ),
+        ("phase [deg]", |c| c.arg().to_degrees(), Pos::UpperLeft),
     ];
-    for (panel, (label, get)) in panels.iter().zip(rows) {
+    for (panel, (label, get, pos)) in panels.iter().zip(rows) {
         let yr = span(
             &mut meas
                 .iter()
@@ -106,11 +111,7 @@ pub fn plot(path: &Path, id: &Identification, known: &fit::Known) -> Result<(), 
             c.draw_series([Text::new(name, (fm, yr.1), ("sans-serif", 14))])
                 .map_err(|x| e(&x))?;
         }
-        c.configure_series_labels()
-            .border_style(BLACK)
-            .background_style(WHITE.mix(0.8))
-            .draw()
-            .map_err(|x| e(&x))?;
+        crate::sim::plot::legend(&mut c, pos)?;
     }
     let mut c = ChartBuilder::on(&panels[2])
         .margin(10)
