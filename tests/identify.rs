@@ -123,7 +123,7 @@ fn true_tuning(set: &[String], f: f64) -> bsg_hil::ecu::tuning::Tuning {
 fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
     // The plant's belt stiffness ×0.7 or ×1.3 (damping the other way), the ECU still assuming
     // the nominal belt, at identify.toml's 1000 rpm idle (the second order clear of the mode).
-    // Measured bounds (README "Identifying the belt"): Ω0 within 1 %, Ω02 within 2 % for the
+    // Tolerances (the measured figures: README "Identifying the belt"): Ω0 within 1 %, Ω02 within 2 % for the
     // multisine and the PRBS and 3 % for the chirp, the damping within 20 %, the active-damping
     // tuning from the identified plant within 5 % of the true plant's; nothing warned.
     for signal in ["multisine", "chirp", "prbs"] {
@@ -169,9 +169,9 @@ fn a_belt_30_percent_off_what_the_ecu_assumes_with_each_excitation() {
 fn an_engine_order_on_the_belt_mode_is_told_with_the_idle_to_use() {
     // The stiffer belt (Ω0 24.4 Hz) at the start's 800 rpm idle: the second order (26.7 Hz)
     // sits 9 % above the mode, where the firing alone swings the BSG between 500 and 3250 rpm
-    // and any excitation stalls it on its dry friction twice a period: no small-signal damping
-    // to read (measured −33 / −45 / +28 %). Ω0 and Ω02 hold; the warning says so and proposes
-    // an idle that moves the order 25 % above Ω0.
+    // and an excitation tips it through zero: no small-signal damping to read (measured −33 /
+    // −45 / +28 %). Ω0 and Ω02 hold; the warning says so and proposes an idle that moves the
+    // order 25 % above Ω0.
     for signal in ["multisine", "chirp", "prbs"] {
         let mut set = belt_off(signal, 1.3);
         set.push("engine.idle_speed_rpm=800".into());
@@ -183,8 +183,22 @@ fn an_engine_order_on_the_belt_mode_is_told_with_the_idle_to_use() {
         );
         assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
         assert!(rel(id.omega02_rad_s, o02) < 0.03, "{what}");
-        assert_eq!(id.warnings.len(), 1, "{what}: {:?}", id.warnings);
-        let w = &id.warnings[0];
+        // The order, and (where the excitation tips the nearly stalled BSG through zero) the
+        // stall: both said.
+        let orders: Vec<&String> = id
+            .warnings
+            .iter()
+            .filter(|w| w.contains("order ("))
+            .collect();
+        assert_eq!(orders.len(), 1, "{what}: {:?}", id.warnings);
+        let stalled = id.bsg_speed_min_rpm < 0.25 * id.bsg_speed_mean_rpm;
+        assert_eq!(
+            id.warnings.len(),
+            1 + usize::from(stalled),
+            "{what}: {:?}",
+            id.warnings
+        );
+        let w = orders[0];
         assert!(
             w.contains("second order") && w.contains("damping does not"),
             "{w}"
@@ -291,11 +305,11 @@ fn a_vendor_inverter_on_its_10_ms_loop() {
 }
 
 #[test]
-fn a_sweep_that_swings_the_belt_beyond_what_the_bsg_can_put_in_is_told() {
-    // The stiffer belt at identify.toml's 1000 rpm idle, chirp of 20 s. The
-    // expectation is the plant's own belt torque: the excitation's share of it is the run with
-    // the chirp less the same run with a chirp too small to matter (the runs are deterministic;
-    // at 2 N m the belt is linear, see below), over the excitation's window.
+fn a_sweeps_belt_swing_is_the_plants_and_a_sweep_that_stalls_the_bsg_is_told() {
+    // The stiffer belt at identify.toml's 1000 rpm idle, chirp of 20 s. The expectation is the
+    // plant's own belt torque: the excitation's share of it is the run with the chirp less the
+    // same run with a chirp too small to matter (the runs are deterministic), over the
+    // excitation's window.
     let base = belt_off("chirp", 1.3);
     let with_amplitude = |a: f64| {
         let mut set = base.clone();
@@ -306,14 +320,20 @@ fn a_sweep_that_swings_the_belt_beyond_what_the_bsg_can_put_in_is_told() {
         (run.trace, id)
     };
     let (quiet, _) = with_amplitude(0.01);
-    let (trace, id) = with_amplitude(2.0);
-    let [from, to] = id.window_s;
-    let truth = trace
-        .iter()
-        .zip(&quiet)
-        .filter(|(r, _)| r.t_s >= from && r.t_s < to)
-        .map(|(r, q)| (r.belt_torque_nm - q.belt_torque_nm).abs())
-        .fold(0.0, f64::max);
+    let share = |trace: &[bsg_hil::sim::TraceRow], [from, to]: [f64; 2]| {
+        trace
+            .iter()
+            .zip(&quiet)
+            .filter(|(r, _)| r.t_s >= from && r.t_s < to)
+            .map(|(r, q)| (r.belt_torque_nm - q.belt_torque_nm).abs())
+            .fold(0.0, f64::max)
+    };
+    let (trace1, id1) = with_amplitude(1.0);
+    let (trace2, id) = with_amplitude(2.0);
+    let truth = share(&trace2, id.window_s);
+    // Linear at 2 N m: twice the 1 N m share, within 3 %.
+    let truth1 = share(&trace1, id1.window_s);
+    assert!(rel(truth, 2.0 * truth1) < 0.03, "{truth} vs 2 x {truth1}");
     // Within 15 %: the model's peak goes with the inverse of its fitted damping (+11 % here),
     // and it leaves out the ECU's feedback on the response.
     assert!(
@@ -322,14 +342,15 @@ fn a_sweep_that_swings_the_belt_beyond_what_the_bsg_can_put_in_is_told() {
         id.belt_torque_swing_nm
     );
     assert!(id.warnings.is_empty(), "{:?}", id.warnings);
-    // At 5 N m the sweep swings the belt past the BSG's ±M_max i (the two-mass belt to ±300 N m,
-    // the BSG stalling on its dry friction at the mode): said, with the amplitude to use.
+    assert!(id.bsg_speed_min_rpm > 0.25 * id.bsg_speed_mean_rpm);
+    // At 5 N m the sweep swings the belt to ±300 N m at its mode and the BSG's speed through
+    // zero, where its dry friction flips: said, with the amplitudes offered.
     let (_, id5) = with_amplitude(5.0);
-    assert!(id5.belt_torque_swing_nm > id5.belt_torque_capacity_nm);
+    assert!(id5.bsg_speed_min_rpm < 0.25 * id5.bsg_speed_mean_rpm);
     assert!(
         id5.warnings
             .iter()
-            .any(|w| w.contains("lower ecu.identify.amplitude_nm")),
+            .any(|w| w.contains("near a stop") && w.contains("offered: multisine 5, chirp 2")),
         "{:?}",
         id5.warnings
     );

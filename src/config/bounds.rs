@@ -315,7 +315,7 @@ pub const BOUNDS: &[Bound] = &[
     b("ecu.identify.f_max_hz", 0.02, 5000.0, "a frequency"),
     b("ecu.identify.duration_s", 0.01, 3600.0, "an excitation length"),
     b("ecu.identify.settle_s", 0.0, 600.0, "a wait"),
-    b("ecu.identify.period_s", 0.01, 100.0, "a multisine period"),
+    b("ecu.identify.period_s", 0.01, 100.0, "a multisine period or analysis segment"),
     b("ecu.identify.seed", 1.0, 32767.0, "an LFSR seed (15 bits)"),
     b(
         "ecu.assumed.torque_time_constant_s",

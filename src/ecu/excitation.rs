@@ -40,7 +40,8 @@ pub struct IdentifyConfig {
     pub duration_s: f64,
     /// Wait after the release before it begins (the release's transient settles).
     pub settle_s: f64,
-    /// Multisine period (its frequency grid is 1 / period); the analysis' segment length.
+    /// Multisine period (its frequency grid is 1 / period); the analysis' segment length
+    /// (default by signal: [`default_period`]).
     pub period_s: f64,
     /// PRBS: the LFSR's seed (non-zero).
     pub seed: u32,
@@ -48,7 +49,7 @@ pub struct IdentifyConfig {
 
 /// `[ecu.identify]` as written: `period_s` defaults by signal.
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, expecting = "an [ecu.identify] table")]
 struct RawIdentifyConfig {
     signal: Signal,
     amplitude_nm: f64,
@@ -118,8 +119,14 @@ impl IdentifyConfig {
             v.fail(
                 "ecu.identify.duration_s",
                 format!(
-                    "{} s must hold at least one ecu.identify.period_s ({} s)",
-                    self.duration_s, self.period_s
+                    "{} s must hold at least one ecu.identify.period_s ({} s{})",
+                    self.duration_s,
+                    self.period_s,
+                    if self.period_s == default_period(self.signal) {
+                        ", the default for this signal"
+                    } else {
+                        ""
+                    }
                 ),
             );
         }
@@ -248,6 +255,27 @@ impl Excitation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `period_s` defaults by signal when it is not written, and is kept when it is; a key the
+    /// table does not have is refused by name.
+    #[test]
+    fn the_segment_defaults_by_signal_and_unknown_keys_are_refused() {
+        let table = |signal: &str, extra: &str| {
+            format!(
+                "signal = \"{signal}\"\namplitude_nm = 2.0\nf_min_hz = 2.0\nf_max_hz = 40.0\nduration_s = 20.0\n{extra}"
+            )
+        };
+        for (signal, want) in [("multisine", 2.0), ("chirp", 4.0), ("prbs", 4.0)] {
+            let c: IdentifyConfig = toml::from_str(&table(signal, "")).unwrap();
+            assert_eq!(c.period_s, want, "{signal}");
+            let c: IdentifyConfig = toml::from_str(&table(signal, "period_s = 5.0")).unwrap();
+            assert_eq!(c.period_s, 5.0, "{signal}");
+        }
+        let e = toml::from_str::<IdentifyConfig>(&table("chirp", "periodd_s = 3.0"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field `periodd_s`"), "{e}");
+    }
 
     fn cfg(signal: Signal) -> IdentifyConfig {
         IdentifyConfig {

@@ -120,8 +120,17 @@ pub enum FitError {
 /// Parameters: ln J₁, ln J_ICE, ln k_T, ln d_T, ln b_c, τ, ln k_c, ln g, ln τ_g.
 pub const NP: usize = 9;
 
-/// The model's response at `f_hz` for parameters `p` (see the module docs).
-pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
+/// The model's terms at `f_hz` for parameters `p`: s, J₁ (crank side), the belt's Z, the
+/// crank's whole impedance J_ICE s + C (Z and C as in the module docs), and the loop's delay τ.
+struct Impedances {
+    s: Complex<f64>,
+    j1: f64,
+    z: Complex<f64>,
+    crank: Complex<f64>,
+    tau: f64,
+}
+
+fn impedances(p: &[f64; NP], f_hz: f64) -> Impedances {
     let s = Complex::new(0.0, 2.0 * std::f64::consts::PI * f_hz);
     let (j1, j2, kt, dt, bc, tau) = (
         p[0].exp(),
@@ -133,31 +142,43 @@ pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
     );
     let (kc, gc, tg) = (p[6].exp(), p[7].exp(), p[8].exp());
     let one = Complex::new(1.0, 0.0);
-    let z = dt + kt / s;
-    let crank = j2 * s + bc + kc / s + gc / (one + s * tg);
+    Impedances {
+        s,
+        j1,
+        z: dt + kt / s,
+        crank: j2 * s + bc + kc / s + gc / (one + s * tg),
+        tau,
+    }
+}
+
+/// The model's response at `f_hz` for parameters `p` (see the module docs).
+pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
+    let Impedances {
+        s,
+        j1,
+        z,
+        crank,
+        tau,
+    } = impedances(p, f_hz);
+    let one = Complex::new(1.0, 0.0);
     let g = (crank + z) / (j1 * s * (crank + z) + z * crank);
     k.ratio * k.ratio * g * (-s * tau).exp()
         / ((one + s * k.torque_lag_s) * (one + s * k.speed_filter_s))
 }
 
 /// The belt torque at the crank per N m of torque request at `f_hz` (continuous, with the
-/// inverter's torque lag and the loop's delay), for parameters `p`: with the crank-side BSG
-/// torque M₁ = i M, the belt carries z·C / (J₁ s (C + z) + z C) · M₁, z = d_T + k_T/s the belt's
-/// impedance and C the crank's.
+/// inverter's torque lag and the loop's delay; no speed filter: nothing is measured), for
+/// parameters `p`: with the crank-side BSG torque M₁ = i M and the module docs' Z and C, the belt
+/// carries Z (J_ICE s + C) / (J₁ s (J_ICE s + C + Z) + Z (J_ICE s + C)) · M₁.
 pub fn belt_torque_model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
-    let s = Complex::new(0.0, 2.0 * std::f64::consts::PI * f_hz);
-    let (j1, j2, kt, dt, bc, tau) = (
-        p[0].exp(),
-        p[1].exp(),
-        p[2].exp(),
-        p[3].exp(),
-        p[4].exp(),
-        p[5],
-    );
-    let (kc, gc, tg) = (p[6].exp(), p[7].exp(), p[8].exp());
+    let Impedances {
+        s,
+        j1,
+        z,
+        crank,
+        tau,
+    } = impedances(p, f_hz);
     let one = Complex::new(1.0, 0.0);
-    let z = dt + kt / s;
-    let crank = j2 * s + bc + kc / s + gc / (one + s * tg);
     k.ratio * z * crank / (j1 * s * (crank + z) + z * crank) * (-s * tau).exp()
         / (one + s * k.torque_lag_s)
 }

@@ -109,14 +109,15 @@ pub struct Identification {
     pub analysis_s: f64,
     /// The engine's mean crank speed over the excitation, rpm.
     pub crank_speed_rpm: f64,
-    /// The largest belt torque at the crank the excitation drives in the identified (linear)
-    /// model, N m ([`swing`]).
+    /// The largest belt torque at the crank that the identified (linear) model gives for the
+    /// excitation alone, N m ([`swing`]): what the excitation adds to the belt's load.
     pub belt_torque_swing_nm: f64,
-    /// What the BSG can put into the belt: its torque limit times the pulley ratio, N m at the
-    /// crank. A swing above it is beyond the belt's linear range (a real belt slips there).
-    pub belt_torque_capacity_nm: f64,
-    /// Where the result is less sure than its bounds say (an engine order on the belt mode, a
-    /// swing beyond the belt's linear range).
+    /// The BSG's lowest speed over the excitation as the ECU read it, rpm.
+    pub bsg_speed_min_rpm: f64,
+    /// Its mean over the excitation, rpm.
+    pub bsg_speed_mean_rpm: f64,
+    /// Where the result is less sure than its bounds say (an engine order on the belt mode, the
+    /// BSG near a stop, segments too short for a chirp or a PRBS).
     pub warnings: Vec<String>,
 }
 
@@ -145,23 +146,38 @@ pub fn order_warnings(crank_rpm: f64, omega0_rad_s: f64) -> Vec<String> {
         .collect()
 }
 
-/// A warning when the excitation swung the belt beyond what the BSG can put into it (see
-/// [`swing`]): the response is then not the small-signal one, and a real belt slips.
-pub fn swing_warning(
-    swing_nm: f64,
-    capacity_nm: f64,
+/// The BSG's speed may fall to this fraction of its mean over the excitation before
+/// [`stall_warning`] speaks: below it the next dip may cross zero (a 10 ms loop samples a
+/// 24 Hz swing only every 86°, so its lowest sample can sit well above the true minimum).
+pub const STALL_FRACTION: f64 = 0.25;
+
+/// A warning when the BSG's speed fell near a stop during the excitation: where it crosses zero
+/// its dry friction flips sign, the response is not the small-signal one the fit assumes, and
+/// the damping reads wrong (a 5 N m chirp on the stiffer belt: the speed through zero at the
+/// belt mode, the damping +53 %; the engine's firing beside the mode at 800 rpm: the same).
+pub fn stall_warning(
+    min_rpm: f64,
+    mean_rpm: f64,
     cfg: &crate::ecu::excitation::IdentifyConfig,
 ) -> Option<String> {
-    (swing_nm > capacity_nm).then(|| {
+    (min_rpm < STALL_FRACTION * mean_rpm).then(|| {
         format!(
-            "the excitation swings the belt torque to ±{swing_nm:.0} N m at the crank (the identified model's response to it), beyond the ±{capacity_nm:.0} N m the BSG can put into it: a real belt slips there and the response is not linear (the damping reads high); lower ecu.identify.amplitude_nm (now {} N m) to about {:.1} N m{}",
-            cfg.amplitude_nm,
-            cfg.amplitude_nm * 0.8 * capacity_nm / swing_nm,
-            if cfg.signal == crate::ecu::excitation::Signal::Chirp {
-                ", or use the multisine, which spreads its amplitude over the band"
-            } else {
-                ""
-            }
+            "the BSG's speed fell to {min_rpm:.0} rpm during the excitation (mean {mean_rpm:.0} rpm): near a stop its dry friction makes the response non-linear and the damping reads wrong; lower ecu.identify.amplitude_nm (now {} N m; offered: multisine 5, chirp 2, prbs 4), or raise the idle if an engine order sits on the belt mode",
+            cfg.amplitude_nm
+        )
+    })
+}
+
+/// A warning for a sweep or a PRBS analysed in segments shorter than the 4 s they are offered
+/// with: their damping reads high there ([`crate::ecu::excitation::default_period`]).
+pub fn segment_warning(cfg: &crate::ecu::excitation::IdentifyConfig) -> Option<String> {
+    use crate::ecu::excitation::{default_period, Signal};
+    let offered = default_period(cfg.signal);
+    (cfg.signal != Signal::Multisine && cfg.period_s < offered).then(|| {
+        format!(
+            "a {} analysed in {} s segments (ecu.identify.period_s): it is not periodic in a segment, and the belt mode's damping reads high in short ones (the stiffer belt: +15-22 % in 2 s); {offered} s is the default",
+            if cfg.signal == Signal::Chirp { "chirp" } else { "PRBS" },
+            cfg.period_s
         )
     })
 }
@@ -254,8 +270,11 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64 / p.model.ratio);
     let mut warnings = order_warnings(crank_rpm, f.omega0_rad_s.value);
     let swing = swing::predicted_swing_nm(&r, dt, &fit::params(&f.model, p.model.ratio), &known);
-    let capacity = p.max_torque_nm * p.model.ratio;
-    warnings.extend(swing_warning(swing, capacity, &cfg));
+    let bsg_rpm: Vec<f64> = y.iter().map(|&w| crate::rad_s_to_rpm(w)).collect();
+    let min_rpm = bsg_rpm.iter().copied().fold(f64::INFINITY, f64::min);
+    let mean_rpm = bsg_rpm.iter().sum::<f64>() / bsg_rpm.len().max(1) as f64;
+    warnings.extend(stall_warning(min_rpm, mean_rpm, &cfg));
+    warnings.extend(segment_warning(&cfg));
     Ok(Identification {
         scenario: s.scenario.name.clone(),
         omega0_rad_s: f.omega0_rad_s.value,
@@ -285,7 +304,8 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         analysis_s: t0.elapsed().as_secs_f64(),
         crank_speed_rpm: crank_rpm,
         belt_torque_swing_nm: swing,
-        belt_torque_capacity_nm: capacity,
+        bsg_speed_min_rpm: min_rpm,
+        bsg_speed_mean_rpm: mean_rpm,
         warnings,
     })
 }

@@ -1,13 +1,13 @@
 //! How far an excitation swings the belt: the belt torque at the crank that the fitted
 //! (linear) two-mass model gives for the excitation the ECU added, its largest value over the
 //! window. The ECU's record holds no belt torque; the model identified from that record does.
+//! It is the excitation's own share, open loop: the ECU's feedback on the response (an idle
+//! damper, `[ecu.release] idle_damping_zeta`) is left out, so with one the real swing is lower.
 //!
-//! Why: a sweep puts its whole amplitude on the lightly damped belt mode as it passes it (the
-//! response there is Q ≈ 1/(2ζ), tens of times the off-resonance one). Beyond what the BSG
-//! itself can put into the belt (M_max i) a real belt slips, and the response read from it is
-//! not the small-signal one the fit assumes: the two-mass belt swung ±300 N m under a 5 N m
-//! chirp on the stiffer belt, the BSG stalled on its dry friction twice a period, and the
-//! damping read +53 %. A multisine spreads the same peak over its lines and stays linear.
+//! Why a bench engineer wants it: a sweep puts its whole amplitude on the lightly damped belt
+//! mode as it passes it (the response there is Q ≈ 1/(2ζ), tens of times the off-resonance
+//! one), and the belt's rating is theirs to compare with: a 2 N m chirp adds ±118 N m to the
+//! stiffer belt (the plant: ±124 N m), a 5 N m one swung it to ±300 N m and stalled the BSG.
 
 use rustfft::num_complex::Complex;
 use rustfft::FftPlanner;
@@ -15,8 +15,9 @@ use rustfft::FftPlanner;
 use super::fit::{self, Known, NP};
 
 /// Largest |belt torque at the crank| (N m) that the model with parameters `p` gives for the
-/// excitation `r_nm` (sampled every `dt_s`, its mean removed), the whole spectrum to the
-/// loop's Nyquist frequency. 0 for a record too short to transform.
+/// excitation `r_nm` (sampled every `dt_s`, its mean removed), every bin below the loop's
+/// Nyquist frequency (the model's gain at and above it is a few thousandths). 0 for a record
+/// too short to transform.
 pub fn predicted_swing_nm(r_nm: &[f64], dt_s: f64, p: &[f64; NP], k: &Known) -> f64 {
     let n = r_nm.len();
     if n < 8 || dt_s.is_nan() || dt_s <= 0.0 {

@@ -2,10 +2,11 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Wake-up latency histogram, log-linear as HdrHistogram's: 1 µs bins below 128 µs, then 128
-/// bins per octave (each at most 1/128 of its value wide) to 2 s, one overflow bin. 15 KB, fixed
-/// size, no allocation after construction. (It was 20 000 bins of 1 µs: 160 KB written per
-/// loop, a tenth of an offline run's loop, and three passes over them for the quantiles.)
+/// Wake-up latency histogram, log-linear as HdrHistogram's: 1 µs bins below 256 µs, then 128
+/// bins per octave (each at most 1/128 of its value wide) to 2.1 s, one overflow bin. 15 KB,
+/// fixed size, no allocation after construction. (It was 20 000 bins of 1 µs: 160 KB zeroed
+/// per loop (calloc zeroes a chunk the heap hands back) and scanned three times for the
+/// quantiles, in the profile 6 % of an offline run's loop.)
 #[derive(Clone)]
 pub struct LatencyHistogram {
     bins: Box<[u64]>,
@@ -51,7 +52,7 @@ fn upper_edge_us(i: usize) -> f64 {
 pub struct LatencySummary {
     /// Samples.
     pub n: u64,
-    /// Median, µs (bin resolution 1 µs below 128 µs, 1/128 of the value above).
+    /// Median, µs (bin resolution 1 µs below 256 µs, at most 1/128 of the value above).
     pub p50_us: f64,
     /// 99th percentile, µs.
     pub p99_us: f64,
@@ -193,10 +194,18 @@ mod tests {
             let exact = v[k] as f64 / 1e3;
             let width = if exact < 128.0 { 1.0 } else { exact / 128.0 };
             assert!(
-                got >= exact.floor() && got <= exact + width + 1e-9,
+                got >= exact && got <= exact + width + 1e-9,
                 "q {q}: {got} vs {exact}"
             );
         }
         assert_eq!(s.max_us, *v.last().unwrap() as f64 / 1e3);
+        // Past the bins: the overflow bin, whose quantile is the max; the largest i64 too.
+        let mut h = LatencyHistogram::default();
+        h.add(3_000_000_000);
+        assert_eq!(h.summary().p50_us, 3e6);
+        h.add(i64::MAX);
+        let s = h.summary();
+        assert_eq!((s.n, s.max_us), (2, i64::MAX as f64 / 1e3));
+        assert_eq!(s.p999_us, s.max_us);
     }
 }
