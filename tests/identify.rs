@@ -87,8 +87,8 @@ fn the_nominal_belt_and_the_tunings_from_it() {
 /// ECU assumes the nominal belt, identified with `signal` as offered (README "Identifying the
 /// belt"): a sweep visits each frequency once, a fifth of the multisine's energy per bin, so it
 /// runs 20 s; it puts its whole amplitude on the belt mode as it passes it, so at 2 N m (5 N m
-/// swings the stiffer belt past what the BSG can put in); the PRBS, whose power is the
-/// multisine's twice over at the same peak, at 4 N m.
+/// swings the stiffer belt to ±300 N m and the BSG's speed through zero); the PRBS, whose power
+/// is the multisine's twice over at the same peak, at 4 N m.
 fn belt_off(signal: &str, f: f64) -> Vec<String> {
     let mut set = vec![
         format!("ecu.identify.signal={signal}"),

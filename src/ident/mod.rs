@@ -266,13 +266,11 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let (ao01, ao02, ao0) = p.model.resonances_rad_s();
     let _ = ao01;
     let band: Vec<f64> = frf.coherence.clone();
-    let crank_rpm =
-        crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64 / p.model.ratio);
+    let mean_rpm = crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64);
+    let min_rpm = crate::rad_s_to_rpm(y.iter().copied().fold(f64::INFINITY, f64::min));
+    let crank_rpm = mean_rpm / p.model.ratio;
     let mut warnings = order_warnings(crank_rpm, f.omega0_rad_s.value);
     let swing = swing::predicted_swing_nm(&r, dt, &fit::params(&f.model, p.model.ratio), &known);
-    let bsg_rpm: Vec<f64> = y.iter().map(|&w| crate::rad_s_to_rpm(w)).collect();
-    let min_rpm = bsg_rpm.iter().copied().fold(f64::INFINITY, f64::min);
-    let mean_rpm = bsg_rpm.iter().sum::<f64>() / bsg_rpm.len().max(1) as f64;
     warnings.extend(stall_warning(min_rpm, mean_rpm, &cfg));
     warnings.extend(segment_warning(&cfg));
     Ok(Identification {
