@@ -120,17 +120,14 @@ pub enum FitError {
 /// Parameters: ln J₁, ln J_ICE, ln k_T, ln d_T, ln b_c, τ, ln k_c, ln g, ln τ_g.
 pub const NP: usize = 9;
 
-/// The model's terms at `f_hz` for parameters `p`: s, J₁ (crank side), the belt's Z, the
-/// crank's whole impedance J_ICE s + C (Z and C as in the module docs), and the loop's delay τ.
-struct Impedances {
-    s: Complex<f64>,
-    j1: f64,
-    z: Complex<f64>,
-    crank: Complex<f64>,
-    tau: f64,
-}
-
-fn impedances(p: &[f64; NP], f_hz: f64) -> Impedances {
+/// The model's pieces at `f_hz` for parameters `p`: s, the belt's Z and the crank's whole
+/// impedance C' = J_ICE s + C (Z and C as in the module docs), and the factor both responses
+/// share, i e^{−sτ} / ((1 + s T_m)(J₁ s (C' + Z) + Z C')).
+fn drive(
+    p: &[f64; NP],
+    k: &Known,
+    f_hz: f64,
+) -> (Complex<f64>, Complex<f64>, Complex<f64>, Complex<f64>) {
     let s = Complex::new(0.0, 2.0 * std::f64::consts::PI * f_hz);
     let (j1, j2, kt, dt, bc, tau) = (
         p[0].exp(),
@@ -142,28 +139,17 @@ fn impedances(p: &[f64; NP], f_hz: f64) -> Impedances {
     );
     let (kc, gc, tg) = (p[6].exp(), p[7].exp(), p[8].exp());
     let one = Complex::new(1.0, 0.0);
-    Impedances {
-        s,
-        j1,
-        z: dt + kt / s,
-        crank: j2 * s + bc + kc / s + gc / (one + s * tg),
-        tau,
-    }
+    let z = dt + kt / s;
+    let crank = j2 * s + bc + kc / s + gc / (one + s * tg);
+    let shared = k.ratio * (-s * tau).exp()
+        / ((one + s * k.torque_lag_s) * (j1 * s * (crank + z) + z * crank));
+    (s, z, crank, shared)
 }
 
 /// The model's response at `f_hz` for parameters `p` (see the module docs).
 pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
-    let Impedances {
-        s,
-        j1,
-        z,
-        crank,
-        tau,
-    } = impedances(p, f_hz);
-    let one = Complex::new(1.0, 0.0);
-    let g = (crank + z) / (j1 * s * (crank + z) + z * crank);
-    k.ratio * k.ratio * g * (-s * tau).exp()
-        / ((one + s * k.torque_lag_s) * (one + s * k.speed_filter_s))
+    let (s, z, crank, shared) = drive(p, k, f_hz);
+    k.ratio * (crank + z) * shared / (1.0 + s * k.speed_filter_s)
 }
 
 /// The belt torque at the crank per N m of torque request at `f_hz` (continuous, with the
@@ -171,16 +157,8 @@ pub fn model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
 /// parameters `p`: with the crank-side BSG torque M₁ = i M and the module docs' Z and C, the belt
 /// carries Z (J_ICE s + C) / (J₁ s (J_ICE s + C + Z) + Z (J_ICE s + C)) · M₁.
 pub fn belt_torque_model(p: &[f64; NP], k: &Known, f_hz: f64) -> Complex<f64> {
-    let Impedances {
-        s,
-        j1,
-        z,
-        crank,
-        tau,
-    } = impedances(p, f_hz);
-    let one = Complex::new(1.0, 0.0);
-    k.ratio * z * crank / (j1 * s * (crank + z) + z * crank) * (-s * tau).exp()
-        / (one + s * k.torque_lag_s)
+    let (_, z, crank, shared) = drive(p, k, f_hz);
+    z * crank * shared
 }
 
 /// The response the fit compares with the measurement at each of `f_hz`: the sampled one on a
