@@ -81,7 +81,7 @@ pub fn bit_positions(
 }
 
 #[inline]
-fn mask(size: u32) -> u64 {
+pub(super) fn mask(size: u32) -> u64 {
     if size >= 64 {
         u64::MAX
     } else {
@@ -90,7 +90,7 @@ fn mask(size: u32) -> u64 {
 }
 
 #[inline]
-fn fast_shift(s: &SignalDef) -> u32 {
+pub(super) fn fast_shift(s: &SignalDef) -> u32 {
     if s.little_endian {
         s.start_bit
     } else {
@@ -102,7 +102,7 @@ fn fast_shift(s: &SignalDef) -> u32 {
 /// The first (up to) eight payload bytes, zero-padded, by a fixed-size copy when there are
 /// eight (a variable-length `copy_from_slice` is a `memcpy` call, per signal).
 #[inline]
-fn bytes8(data: &[u8]) -> [u8; 8] {
+pub(super) fn bytes8(data: &[u8]) -> [u8; 8] {
     if let Some(b) = data.first_chunk::<8>() {
         return *b;
     }
@@ -125,7 +125,7 @@ fn word(data: &[u8], le: bool) -> u64 {
 
 /// Writes the first (up to) eight bytes of `b` into `data`.
 #[inline]
-fn store8(data: &mut [u8], b: [u8; 8]) {
+pub(super) fn store8(data: &mut [u8], b: [u8; 8]) {
     if let Some(d) = data.first_chunk_mut::<8>() {
         *d = b;
         return;
@@ -346,7 +346,7 @@ fn place(s: &SignalDef, raw: u64, le: &mut u64, be: &mut u64) {
 
 /// Writes the two words of [`place`] as the payload's bytes (`data`: the message's size).
 #[inline]
-fn store_words(data: &mut [u8], le: u64, be: u64) {
+pub(super) fn store_words(data: &mut [u8], le: u64, be: u64) {
     let (l, b) = (le.to_le_bytes(), be.to_be_bytes());
     store8(data, std::array::from_fn(|k| l[k] | b[k]));
 }

@@ -44,11 +44,11 @@ const fn table(poly: u8) -> [u8; 256] {
     t
 }
 
-const J1850: [u8; 256] = table(0x1D);
-const H2F: [u8; 256] = table(0x2F);
+pub(super) const J1850: [u8; 256] = table(0x1D);
+pub(super) const H2F: [u8; 256] = table(0x2F);
 
 #[inline]
-fn run(t: &[u8; 256], mut crc: u8, bytes: &[u8]) -> u8 {
+pub(super) fn run(t: &[u8; 256], mut crc: u8, bytes: &[u8]) -> u8 {
     for &b in bytes {
         crc = t[(crc ^ b) as usize];
     }

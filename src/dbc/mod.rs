@@ -19,6 +19,7 @@ pub mod candump;
 pub mod codec;
 pub mod e2e;
 mod index;
+pub mod layout;
 pub mod monitor;
 pub mod secoc;
 pub mod tx;

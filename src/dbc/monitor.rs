@@ -56,7 +56,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{codec, e2e, Database};
+use super::{e2e, Database};
 
 /// Failed MAC checks of one message tolerated within a second; beyond, it is out of use for a
 /// second (counted `auth_lockouts`).
@@ -298,6 +298,12 @@ pub struct Monitor {
     /// Every verdict and timeout in order, when asked for ([`Monitor::log_verdicts`]; offline
     /// fault campaigns account for each rejection with it; never on in a real-time process).
     log: Option<Vec<Logged>>,
+    /// No message can time out before this time (a lower bound, `TIME_EPS_S` early): before
+    /// it [`Monitor::poll`] has nothing to do. A stale message keeps it in the past, so the
+    /// poll then runs every time, as it must (it drops a stale message's counter sync).
+    poll_from_s: f64,
+    /// Each message compiled for the cycle.
+    layouts: Vec<super::layout::Layout>,
 }
 
 /// One entry of a monitor's verdict log.
@@ -359,6 +365,8 @@ impl Monitor {
             intrusions: 0,
             clock_origin_ms: 0.0,
             log: None,
+            poll_from_s: f64::INFINITY,
+            layouts: db.messages.iter().map(super::layout::Layout::new).collect(),
         }
     }
 
@@ -434,7 +442,7 @@ impl Monitor {
         st.last_rx_s = Some(t_s);
         st.second_sender = false;
         let now_ms = super::secoc::clock_ms(self.clock_origin_ms, t_s);
-        let mut verdict = judge(m, &self.cfg, st, data, now_ms, t_s);
+        let mut verdict = judge(m, &self.layouts[mi], &self.cfg, st, data, now_ms, t_s);
         // Guessing MACs: more than AUTH_FAILS_PER_S failures in a second take the message out
         // of use for a second, a forgery among them included (a 24-bit MAC would otherwise fall
         // to brute force within an hour on a 500 kbit/s bus).
@@ -471,6 +479,9 @@ impl Monitor {
                 std::mem::swap(&mut st.values, &mut st.scratch);
                 st.counts.accepted += 1;
                 st.last_good_s = Some(t_s);
+                if let Some(to) = m.timeout_s {
+                    self.poll_from_s = self.poll_from_s.min(t_s + to - 2.0 * TIME_EPS_S);
+                }
                 st.last_ok = true;
                 st.streak = st.streak.saturating_add(1);
                 if st.streak >= self.cfg.sync_frames {
@@ -501,10 +512,15 @@ impl Monitor {
 
     /// Advances time: counts timeouts and drops the counter sync of stale messages.
     pub fn poll(&mut self, t_s: f64) {
+        if t_s < self.poll_from_s {
+            return;
+        }
+        let mut next = f64::INFINITY;
         for (mi, (st, m)) in self.states.iter_mut().zip(&self.db.messages).enumerate() {
             let (Some(timeout), Some(good)) = (m.timeout_s, st.last_good_s) else {
                 continue;
             };
+            next = next.min(good + timeout - 2.0 * TIME_EPS_S);
             if t_s - good >= timeout - TIME_EPS_S {
                 if !st.stale_counted {
                     st.counts.timeouts += 1;
@@ -518,6 +534,7 @@ impl Monitor {
                 st.qualified = false;
             }
         }
+        self.poll_from_s = next;
     }
 
     /// Whether message `mi` is valid at `t_s` (see the module docs).
@@ -605,6 +622,7 @@ pub struct MessageReport {
 
 fn judge(
     m: &super::MessageDef,
+    layout: &super::layout::Layout,
     cfg: &MonitorConfig,
     st: &mut MsgState,
     data: &[u8],
@@ -614,7 +632,7 @@ fn judge(
     if data.len() != m.size {
         return Err(Reject::WrongDlc);
     }
-    if !e2e::crc_ok(m, data) {
+    if !layout.crc_ok(m, data) {
         return Err(Reject::CrcError);
     }
     if let Some(auth) = &m.secoc {
@@ -626,7 +644,7 @@ fn judge(
         }
     }
     if let Some(ci) = m.counter {
-        let c = codec::extract_raw(&m.signals[ci], data, m.size) as u8;
+        let c = layout.counter_raw(m, ci, data) as u8;
         let modulus = e2e::counter_modulus(m);
         if u16::from(c) >= modulus {
             // A value the scheme never sends (profile 1's 15).
@@ -653,7 +671,8 @@ fn judge(
             st.counter_set_s = t_s;
         }
     }
-    if codec::decode(m, data, &mut st.scratch)
+    if layout
+        .decode(m, data, &mut st.scratch)
         .out_of_range
         .is_some()
     {

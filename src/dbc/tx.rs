@@ -6,6 +6,7 @@
 //! "now plus a cycle"), so the schedule does not drift. If a caller falls more than one cycle behind, the
 //! missed slots are counted (`skipped`) and not sent in a burst.
 
+use super::layout::Layout;
 use super::{codec, e2e, Database, MessageDef};
 use crate::bus::Frame;
 
@@ -20,6 +21,8 @@ struct Slot {
     fresh: super::secoc::FreshnessTx,
     /// Each signal's last (value bits, raw bits): see [`codec::encode_cached`].
     cache: Vec<Option<(u64, u64)>>,
+    /// The message compiled for the cycle.
+    layout: Layout,
 }
 
 /// Schedule of the messages one node transmits.
@@ -60,6 +63,7 @@ impl TxScheduler {
                 skipped: 0,
                 fresh: Default::default(),
                 cache: vec![None; m.signals.len()],
+                layout: Layout::new(m),
             });
         }
         Ok(TxScheduler {
@@ -122,12 +126,19 @@ impl TxScheduler {
         out.extended = m.extended;
         out.len = m.size as u8;
         out.data = [0; 64];
-        match slot.as_deref_mut() {
-            Some(s) => codec::encode_cached(m, values, &mut out.data, &mut s.cache)?,
-            None => codec::encode(m, values, &mut out.data)?,
-        }
-        let counter = slot.as_ref().map_or(0, |s| s.counter);
-        e2e::protect(m, &mut out.data, counter);
+        let counter = match slot.as_deref_mut() {
+            Some(s) => {
+                s.layout
+                    .encode_cached(m, values, &mut out.data, &mut s.cache)?;
+                s.layout.protect(m, &mut out.data, s.counter);
+                s.counter
+            }
+            None => {
+                codec::encode(m, values, &mut out.data)?;
+                e2e::protect(m, &mut out.data, 0);
+                0
+            }
+        };
         if let Some(auth) = &m.secoc {
             let fv = match slot.as_deref_mut() {
                 Some(s) => s.fresh.next(now_ms),

@@ -316,13 +316,17 @@ impl Node for PlantNode {
         // The ECU's columns are merged in from the ECU's own trace.
         let idle = (0.0, EcuState::Standby, false);
         for _ in 0..self.chunks {
-            let po = self.plant.step(&self.inputs, self.chunk_s);
+            // The outputs are worked out only for a trace row (the status frames take theirs
+            // at the next I/O step).
+            self.plant.advance(&self.inputs, self.chunk_s);
             if record {
+                let po = self.plant.outputs();
                 let row = TraceRow::from_plant(&po, &self.inputs, &self.mech, idle);
                 out.trace.push(TraceRecord::Plant(row));
             }
-            let finite = po.omega_bsg_rad_s.is_finite() && po.omega_ice_rad_s.is_finite();
-            let fast = po.omega_bsg_rad_s.abs().max(po.omega_ice_rad_s.abs());
+            let x = self.plant.state();
+            let finite = x.omega_bsg_rad_s.is_finite() && x.omega_ice_rad_s.is_finite();
+            let fast = x.omega_bsg_rad_s.abs().max(x.omega_ice_rad_s.abs());
             if !finite || fast > DIVERGED_RAD_S {
                 return Flow::Stop(LoopExit::Diverged);
             }

@@ -278,6 +278,13 @@ impl Plant {
     /// Advances the plant by `dt_s` (split into equal substeps no longer than the configured
     /// substep) with the inputs held, and returns the outputs at the end.
     pub fn step(&mut self, inputs: &PlantInputs, dt_s: f64) -> PlantOutputs {
+        self.advance(inputs, dt_s);
+        self.outputs()
+    }
+
+    /// [`Plant::step`] without working out the outputs: for a caller that reads them only
+    /// some of the time (the plant node between trace rows). The same state either way.
+    pub fn advance(&mut self, inputs: &PlantInputs, dt_s: f64) {
         if dt_s > 0.0 && dt_s.is_finite() {
             // The same I/O period every call, in the common case: its split is remembered.
             if self.split.0 != dt_s {
@@ -289,7 +296,6 @@ impl Plant {
                 self.substep(inputs, h);
             }
         }
-        self.outputs()
     }
 
     fn substep(&mut self, inputs: &PlantInputs, h: f64) {
