@@ -620,6 +620,15 @@ pub struct MessageReport {
     pub jitter: Jitter,
 }
 
+/// Keeps a frame's payload (a classic frame by one 8-byte copy, not a `memcpy` call).
+#[inline]
+fn keep_payload(kept: &mut [u8; 64], data: &[u8]) {
+    match kept.first_chunk_mut::<8>() {
+        Some(k) if data.len() <= 8 => *k = super::codec::bytes8(data),
+        _ => kept[..data.len()].copy_from_slice(data),
+    }
+}
+
 fn judge(
     m: &super::MessageDef,
     layout: &super::layout::Layout,
@@ -659,7 +668,7 @@ fn judge(
                 return Err(Reject::CounterRepeat);
             }
             st.last_counter = Some(c);
-            st.counter_payload[..m.size].copy_from_slice(data);
+            keep_payload(&mut st.counter_payload, data);
             st.counter_set_s = t_s;
             if d > m.e2e.max_delta.unwrap_or(cfg.max_delta_counter) {
                 return Err(Reject::CounterJump);
@@ -667,7 +676,7 @@ fn judge(
             st.counts.frames_lost += u64::from(d - 1);
         } else {
             st.last_counter = Some(c);
-            st.counter_payload[..m.size].copy_from_slice(data);
+            keep_payload(&mut st.counter_payload, data);
             st.counter_set_s = t_s;
         }
     }

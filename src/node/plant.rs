@@ -213,7 +213,7 @@ impl PlantNode {
 
     fn transmit(&mut self, t_s: f64, bus: &mut dyn Bus) {
         use RoleId as R;
-        let o = self.plant.outputs();
+        let o = self.plant.status();
         let r = &self.roles;
         let rpm = crate::rad_s_to_rpm;
         let veh = o.vehicle.unwrap_or_default();
@@ -230,7 +230,7 @@ impl PlantNode {
         f.value(r, R::DcVoltage, dc_v);
         f.value(r, R::DcCurrent, i_dc);
         f.value(r, R::CrankSpeed, rpm(o.omega_ice_rad_s));
-        mapped &= f.code(r, R::EngineState, o.engine_state.map_or(0, |e| e.code()));
+        mapped &= f.code(r, R::EngineState, o.engine_state.code());
         f.value(r, R::EngineTorque, brake_nm);
         f.value(r, R::VehicleSpeed, veh.speed_kmh);
         f.value(r, R::Gear, f64::from(veh.gear));

@@ -71,6 +71,29 @@ pub struct PlantInputs {
     pub engine_torque_request_nm: f64,
 }
 
+/// What the plant's status frames carry ([`Plant::status`]); each field as in [`PlantOutputs`].
+#[derive(Debug, Clone, Copy)]
+pub struct PlantStatus {
+    /// Crank speed, rad/s.
+    pub omega_ice_rad_s: f64,
+    /// BSG speed as the inverter reports it, rad/s.
+    pub reported_bsg_speed_rad_s: f64,
+    /// BSG air-gap torque, N m.
+    pub bsg_torque_nm: f64,
+    /// The inverter's torque limit at the present speed, N m.
+    pub torque_limit_nm: f64,
+    /// Mean indicated engine torque, N m.
+    pub engine_indicated_nm: f64,
+    /// Engine state.
+    pub engine_state: EngineState,
+    /// The car, when simulated.
+    pub vehicle: Option<VehicleOutputs>,
+    /// DC-link voltage, V.
+    pub dc_link_v: f64,
+    /// DC-link current, A.
+    pub dc_link_a: f64,
+}
+
 /// What the plant reports after a step: true physical values and what its sensors report.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PlantOutputs {
@@ -639,6 +662,39 @@ impl Plant {
         self.forces = f;
     }
 
+    /// What the status frames carry (the inverter's, the engine's, the car's): the fields of
+    /// [`Plant::outputs`] they read, without the rest (the crank-angle torque, the belt's and the
+    /// friction's), for a node that sends them every cycle.
+    pub fn status(&self) -> PlantStatus {
+        let o = self.x.omega_bsg_rad_s;
+        let (dc_link_v, dc_link_a) = self.dc_link();
+        PlantStatus {
+            omega_ice_rad_s: self.x.omega_ice_rad_s,
+            reported_bsg_speed_rad_s: self.inverter.reported_speed_rad_s(),
+            bsg_torque_nm: self.inverter.torque_nm(),
+            torque_limit_nm: self.inverter.torque_limit_nm(o),
+            engine_indicated_nm: self.engine.indicated_nm(),
+            engine_state: self.engine.state(),
+            vehicle: self.vehicle_outputs(),
+            dc_link_v,
+            dc_link_a,
+        }
+    }
+
+    fn vehicle_outputs(&self) -> Option<VehicleOutputs> {
+        self.vehicle.as_ref().map(|v| VehicleOutputs {
+            speed_kmh: v.v_m_s * 3.6,
+            gear: v.gear as u8,
+            clutch: v.clutch.code(),
+            pedal: v.pedal,
+            brake: v.brake,
+            soc: v.soc,
+            battery_v: v.battery_v,
+            battery_a: v.battery_a,
+            target_kmh: v.target_kmh(self.t_s),
+        })
+    }
+
     /// Outputs for the current state.
     pub fn outputs(&self) -> PlantOutputs {
         let x = &self.x;
@@ -683,17 +739,7 @@ impl Plant {
                 }),
                 None => [0.0; 2],
             },
-            vehicle: self.vehicle.as_ref().map(|v| VehicleOutputs {
-                speed_kmh: v.v_m_s * 3.6,
-                gear: v.gear as u8,
-                clutch: v.clutch.code(),
-                pedal: v.pedal,
-                brake: v.brake,
-                soc: v.soc,
-                battery_v: v.battery_v,
-                battery_a: v.battery_a,
-                target_kmh: v.target_kmh(self.t_s),
-            }),
+            vehicle: self.vehicle_outputs(),
             dc_link_v: dc.0,
             dc_link_a: dc.1,
         }
