@@ -182,6 +182,33 @@ pub fn segment_warning(cfg: &crate::ecu::excitation::IdentifyConfig) -> Option<S
     })
 }
 
+/// The sweep rate the chirp is offered and checked with, octaves per minute: 2-40 Hz in 20 s
+/// (4.32 octaves).
+pub const OFFERED_CHIRP_OCT_PER_MIN: f64 = 60.0 * 4.321_928_094_887_363 / 20.0;
+
+/// A warning for a chirp that sweeps faster than offered ([`OFFERED_CHIRP_OCT_PER_MIN`]). The
+/// chirp is logarithmic, so it crosses a mode's half-power band (f_n / Q wide) in
+/// `T / (Q ln(f_max / f_min))` whatever f_n: the rate in octaves per unit time says how long it
+/// dwells on the belt mode (about 0.4 Hz wide on the stiffer belt, ringing for about a
+/// second). Faster, Ω02 reads high (measured, 2 N m over 2-40 Hz on belts of 40 000 to
+/// 61 776 N/m at the 1000 rpm idle: +0.8 to +1.1 % in 30 s, +1.1 to +1.6 % in 20 s, +1.7 to
+/// +3.5 % in 15 s, +3.2 to +5.6 % in 10 s; the stiffest belt worst). A narrower band may take
+/// less time.
+pub fn sweep_warning(cfg: &crate::ecu::excitation::IdentifyConfig) -> Option<String> {
+    use crate::ecu::excitation::Signal;
+    let octaves = (cfg.f_max_hz / cfg.f_min_hz).log2();
+    let rate = 60.0 * octaves / cfg.duration_s;
+    (cfg.signal == Signal::Chirp && rate > OFFERED_CHIRP_OCT_PER_MIN * 1.001).then(|| {
+        format!(
+            "the chirp sweeps {rate:.1} oct/min ({}-{} Hz in {} s, ecu.identify): faster than the {OFFERED_CHIRP_OCT_PER_MIN:.1} oct/min it is checked at, it passes the belt mode too quickly and Ω02 reads high (2-40 Hz on the stiffer belts: +1.6 % in 20 s, +3.5 % in 15 s, +5.6 % in 10 s); give it at least {:.1} s (and scenario.duration_s room for it)",
+            cfg.f_min_hz,
+            cfg.f_max_hz,
+            cfg.duration_s,
+            60.0 * octaves / OFFERED_CHIRP_OCT_PER_MIN
+        )
+    })
+}
+
 /// The scenario with `[ecu.assumed]` set to what was identified.
 pub fn with_identified(s: &Scenario, id: &fit::TwoMassFit) -> Scenario {
     let mut s = s.clone();
@@ -263,8 +290,7 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let f = fit::fit(&frf, &known, &guess, MIN_COHERENCE)?;
     let r2 = s.engine.pulley_radius_m.powi(2);
     let tun = tunings(&with_identified(s, &f.model))?;
-    let (ao01, ao02, ao0) = p.model.resonances_rad_s();
-    let _ = ao01;
+    let (_, ao02, ao0) = p.model.resonances_rad_s();
     let band: Vec<f64> = frf.coherence.clone();
     let mean_rpm = crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64);
     let min_rpm = crate::rad_s_to_rpm(y.iter().copied().fold(f64::INFINITY, f64::min));
@@ -273,6 +299,7 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let swing = swing::predicted_swing_nm(&r, dt, &fit::params(&f.model, p.model.ratio), &known);
     warnings.extend(stall_warning(min_rpm, mean_rpm, &cfg));
     warnings.extend(segment_warning(&cfg));
+    warnings.extend(sweep_warning(&cfg));
     Ok(Identification {
         scenario: s.scenario.name.clone(),
         omega0_rad_s: f.omega0_rad_s.value,
@@ -333,4 +360,36 @@ pub fn assumed_toml(id: &Identification, source: &str) -> String {
         id.bsg_inertia_kg_m2,
         id.engine_inertia_kg_m2,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sweep_warning;
+    use crate::ecu::excitation::{IdentifyConfig, Signal};
+
+    fn chirp(f_min_hz: f64, f_max_hz: f64, duration_s: f64) -> IdentifyConfig {
+        let t = format!(
+            "signal = \"chirp\"\namplitude_nm = 2.0\nf_min_hz = {f_min_hz}\nf_max_hz = {f_max_hz}\nduration_s = {duration_s}"
+        );
+        toml::from_str(&t).unwrap()
+    }
+
+    /// The offered chirp and slower ones pass; a faster one is warned of, by its rate in
+    /// octaves: a narrower band in less time passes, the same band in 15 s does not; the
+    /// multisine and the PRBS are no sweeps.
+    #[test]
+    fn a_chirp_faster_than_offered_is_warned_of() {
+        assert_eq!(sweep_warning(&chirp(2.0, 40.0, 20.0)), None);
+        assert_eq!(sweep_warning(&chirp(3.0, 35.0, 20.0)), None);
+        // log2(3) = 1.585 octaves at 12.97 oct/min: 7.33 s.
+        assert_eq!(sweep_warning(&chirp(10.0, 30.0, 7.4)), None);
+        assert!(sweep_warning(&chirp(10.0, 30.0, 7.2)).is_some());
+        let w = sweep_warning(&chirp(2.0, 40.0, 15.0)).expect("15 s is too fast");
+        assert!(w.contains("17.3 oct/min") && w.contains("20.0 s"), "{w}");
+        for signal in [Signal::Multisine, Signal::Prbs] {
+            let mut c = chirp(2.0, 40.0, 5.0);
+            c.signal = signal;
+            assert_eq!(sweep_warning(&c), None, "{signal:?}");
+        }
+    }
 }
