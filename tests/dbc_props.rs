@@ -4,10 +4,12 @@
 //! out of range), judged by an oracle written here from the DBC rules, not from the loader: the
 //! loader accepts exactly the files the oracle calls valid, names a line when it refuses, and a
 //! file it accepts encodes and decodes every message's random in-range values back to
-//! themselves.
+//! themselves, and each message compiled for the cycle (`dbc::layout`) decodes and encodes as
+//! the general functions do.
 
 use std::path::Path;
 
+use bsg_hil::dbc::layout::Layout;
 use bsg_hil::dbc::{codec, Database, DbcError};
 use proptest::prelude::*;
 
@@ -269,6 +271,27 @@ proptest! {
             codec::decode(m, &data[..m.size], &mut got);
             for ((w, x), s) in want.iter().zip(&got).zip(&g.sigs) {
                 prop_assert!((w - x).abs() <= s.factor.abs() * 1e-6, "{}: {} back as {}", m.name, w, x);
+            }
+            // The message compiled for the cycle answers as the general functions do: on the
+            // encoded frame and on random bytes (decoded values bit for bit, the first
+            // out-of-range signal), and encodes the same bytes with the cache.
+            let layout = Layout::new(m);
+            let mut noise = [0u8; 64];
+            noise.iter_mut().for_each(|b| *b = next() as u8);
+            for frame in [&data[..m.size], &noise[..m.size]] {
+                let (mut a, mut b) = (vec![0.0; want.len()], vec![0.0; want.len()]);
+                let (da, db_) = (layout.decode(m, frame, &mut a), codec::decode(m, frame, &mut b));
+                prop_assert_eq!(da, db_, "{}", m.name);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                prop_assert_eq!(bits(&a), bits(&b), "{}", m.name);
+            }
+            let (mut ca, mut cb) = (vec![None; want.len()], vec![None; want.len()]);
+            for _ in 0..2 {
+                let (mut a, mut b) = ([0u8; 64], [0u8; 64]);
+                let fa = layout.encode_cached(m, &want, &mut a, &mut ca);
+                let fb = codec::encode_cached(m, &want, &mut b, &mut cb);
+                prop_assert_eq!(&fa, &fb, "{}", m.name);
+                prop_assert_eq!(a, b, "{}", m.name);
             }
         }
     }

@@ -4,9 +4,10 @@
 //! out when a node starts, so that decoding, encoding and the E2E checksum of a frame in the
 //! cycle are a few word operations per signal.
 //!
-//! The results are those of the general functions bit for bit (tested on every message of the
-//! shipped DBCs and on generated ones against [`codec::decode`], [`codec::encode_cached`],
-//! [`e2e::checksum`], [`e2e::protect`] and [`e2e::crc_ok`]). A message outside the compiled
+//! The results are those of the general functions bit for bit: [`codec::decode`],
+//! [`codec::encode_cached`], [`e2e::checksum`], [`e2e::protect`] and [`e2e::crc_ok`] (tested on
+//! every message of the shipped and test DBCs under each checksum scheme, below, and on the
+//! generated DBC files of `tests/dbc_props.rs`). A message outside the compiled
 //! case takes the general function: multiplexed or CAN FD frames, float signals, and every
 //! checksum scheme but the two plain CRC-8s (`crc8-sae-j1850`, `crc8-autosar`).
 
