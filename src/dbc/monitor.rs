@@ -255,6 +255,8 @@ impl Jitter {
 
 #[derive(Debug, Clone)]
 struct MsgState {
+    /// The message's receive timeout (the DBC's), kept here: read on every validity check.
+    timeout_s: Option<f64>,
     last_rx_s: Option<f64>,
     last_good_s: Option<f64>,
     last_counter: Option<u8>,
@@ -336,6 +338,7 @@ impl Monitor {
             .messages
             .iter()
             .map(|m| MsgState {
+                timeout_s: m.timeout_s,
                 last_rx_s: None,
                 last_good_s: None,
                 last_counter: None,
@@ -540,8 +543,7 @@ impl Monitor {
     /// Whether message `mi` is valid at `t_s` (see the module docs).
     pub fn valid(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
-        let m = &self.db.messages[mi];
-        let fresh = match (st.last_good_s, m.timeout_s) {
+        let fresh = match (st.last_good_s, st.timeout_s) {
             (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
             (Some(_), None) => true,
             _ => false,
@@ -553,7 +555,7 @@ impl Monitor {
     /// timeout, and its last accepted frame younger than the timeout (see the module docs).
     pub fn usable(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
-        let fresh = match (st.last_good_s, self.db.messages[mi].timeout_s) {
+        let fresh = match (st.last_good_s, st.timeout_s) {
             (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
             (Some(_), None) => true,
             _ => false,
