@@ -79,6 +79,13 @@ impl Bus for InprocBus {
 
     fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
         let now = self.now();
+        if let [c] = &mut self.rx[..] {
+            // One other endpoint (the offline sim's two nodes): its ring is already in order.
+            let due = c
+                .peek()
+                .is_ok_and(|&(due, _, _)| self.clock.is_none() || due <= now);
+            return Ok(due.then(|| c.pop().ok().map(|(_, _, f)| f)).flatten());
+        }
         let mut best: Option<(usize, (i64, u64))> = None;
         for (i, c) in self.rx.iter().enumerate() {
             if let Ok(&(due, seq, _)) = c.peek() {
@@ -119,5 +126,35 @@ mod tests {
         assert_eq!(ids, [1, 3]);
         let ids: Vec<u32> = std::iter::from_fn(|| h[0].try_recv().unwrap().map(|f| f.id)).collect();
         assert_eq!(ids, [2], "no echo to the sender");
+    }
+
+    /// Two endpoints (one peer each, the offline sim's case): the same delivery, after the
+    /// latency, in order, both ways, without a clock at once.
+    #[test]
+    fn two_endpoints_deliver_after_latency_in_order() {
+        let clock = SimClock::new(0);
+        let mut h = hub(2, 4, Some((clock.clone(), 500)));
+        h[0].send(&Frame::new(1, false, &[1])).unwrap();
+        clock.advance_ns(100);
+        h[0].send(&Frame::new(2, false, &[2])).unwrap();
+        h[1].send(&Frame::new(9, false, &[9])).unwrap();
+        clock.advance_ns(399);
+        assert!(
+            h[1].try_recv().unwrap().is_none(),
+            "1 ns before the latency"
+        );
+        clock.advance_ns(1);
+        assert_eq!(h[1].try_recv().unwrap().map(|f| f.id), Some(1));
+        assert!(
+            h[1].try_recv().unwrap().is_none(),
+            "the second is 100 ns younger"
+        );
+        clock.advance_ns(100);
+        assert_eq!(h[1].try_recv().unwrap().map(|f| f.id), Some(2));
+        assert_eq!(h[0].try_recv().unwrap().map(|f| f.id), Some(9));
+        assert!(h[0].try_recv().unwrap().is_none() && h[1].try_recv().unwrap().is_none());
+        let mut untimed = hub(2, 4, None);
+        untimed[1].send(&Frame::new(7, false, &[7])).unwrap();
+        assert_eq!(untimed[0].try_recv().unwrap().map(|f| f.id), Some(7));
     }
 }

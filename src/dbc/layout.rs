@@ -5,11 +5,13 @@
 //! cycle are a few word operations per signal.
 //!
 //! The results are those of the general functions bit for bit: [`codec::decode`],
-//! [`codec::encode_cached`], [`e2e::checksum`], [`e2e::protect`] and [`e2e::crc_ok`] (tested on
-//! every message of the shipped and test DBCs under each checksum scheme, below, and on the
-//! generated DBC files of `tests/dbc_props.rs`). A message outside the compiled
-//! case takes the general function: multiplexed or CAN FD frames, float signals, and every
-//! checksum scheme but the two plain CRC-8s (`crc8-sae-j1850`, `crc8-autosar`).
+//! [`codec::encode_cached`], [`codec::extract_raw`] of the counter, [`e2e::checksum`],
+//! [`e2e::protect`] and [`e2e::crc_ok`] (tested on every message of the shipped and test DBCs
+//! under each checksum scheme, below; decoding and encoding also on the generated DBC files of
+//! `tests/dbc_props.rs`). Each part falls back on its own: decoding and encoding take the
+//! general function for a multiplexed or CAN FD message or one with a float signal; the
+//! counter for a CAN FD one; the checksum for every scheme but the two plain CRC-8s
+//! (`crc8-sae-j1850`, `crc8-autosar`) and for a payload shorter than the message.
 
 use super::codec::{self, Decoded, EncodeError};
 use super::e2e::{self, Scheme};
@@ -314,7 +316,8 @@ mod tests {
                     v.e2e.data_id = 0x1234 + 0x0F0F * k as u16;
                     v.e2e.xor_init = 0x5A;
                     out.push(v.clone());
-                    // A covered range with the checksum inside, and one without it.
+                    // Two covered ranges: the first five bytes, and all but the first (the
+                    // checksum inside one or both, by where it sits).
                     v.e2e.covered = Some((0, m.size.min(5)));
                     out.push(v.clone());
                     v.e2e.covered = Some((1.min(m.size), m.size));
