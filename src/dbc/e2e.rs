@@ -269,12 +269,17 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
 
 /// Fills the counter (taken modulo the scheme's) and the checksum of an encoded frame in place.
 pub fn protect(m: &MessageDef, payload: &mut [u8], counter: u8) {
+    write_counter(m, payload, counter);
+    if let (Some(cb), Some(c)) = (crc_byte(m), checksum(m, payload)) {
+        payload[cb] = c;
+    }
+}
+
+/// Writes the counter (modulo its modulus) into a frame of `m`, if it has one.
+pub fn write_counter(m: &MessageDef, payload: &mut [u8], counter: u8) {
     if let Some(ci) = m.counter {
         let c = u16::from(counter) % counter_modulus(m);
         super::codec::insert_raw(&m.signals[ci], u64::from(c), payload, m.size);
-    }
-    if let (Some(cb), Some(c)) = (crc_byte(m), checksum(m, payload)) {
-        payload[cb] = c;
     }
 }
 

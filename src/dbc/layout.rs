@@ -5,12 +5,11 @@
 //! cycle are a few word operations per signal.
 //!
 //! The results are those of the general functions bit for bit: [`codec::decode`],
-//! [`codec::encode_cached`], [`codec::extract_raw`] of the counter, [`e2e::checksum`],
-//! [`e2e::protect`] and [`e2e::crc_ok`] (tested on every message of the shipped and test DBCs
+//! [`codec::encode_cached`], [`e2e::checksum`], [`e2e::protect`] and [`e2e::crc_ok`] (tested on every message of the shipped and test DBCs
 //! under each checksum scheme, below; decoding and encoding also on the generated DBC files of
 //! `tests/dbc_props.rs`). Each part falls back on its own: decoding and encoding take the
 //! general function for a multiplexed or CAN FD message or one with a float signal; the
-//! counter for a CAN FD one; the checksum for every scheme but the two plain CRC-8s
+//! checksum for every scheme but the two plain CRC-8s
 //! (`crc8-sae-j1850`, `crc8-autosar`) and for a payload shorter than the message.
 
 use super::codec::{self, Decoded, EncodeError};
@@ -88,8 +87,6 @@ struct Crc {
 pub struct Layout {
     /// Every signal, when all are plain integer signals of a classic frame.
     signals: Option<Vec<Packed>>,
-    /// The counter, in a classic frame.
-    counter: Option<Packed>,
     crc: Option<Crc>,
     size: usize,
 }
@@ -107,10 +104,6 @@ impl Layout {
         } else {
             None
         };
-        let counter = m
-            .counter
-            .filter(|_| classic)
-            .and_then(|i| Packed::of(&m.signals[i]));
         let table = match m.e2e.scheme {
             Scheme::Crc8SaeJ1850 => Some(&e2e::J1850),
             Scheme::Crc8Autosar => Some(&e2e::H2F),
@@ -130,7 +123,6 @@ impl Layout {
         });
         Layout {
             signals,
-            counter,
             crc,
             size: m.size,
         }
@@ -217,24 +209,12 @@ impl Layout {
     /// [`e2e::protect`] of message `m` (this layout's): counter and checksum written.
     #[inline]
     pub fn protect(&self, m: &MessageDef, payload: &mut [u8], counter: u8) {
-        let (Some(p), Some(_)) = (&self.counter, &self.crc) else {
+        let Some(c) = self.crc else {
             return e2e::protect(m, payload, counter);
         };
-        let c = u16::from(counter) % e2e::counter_modulus(m);
-        let raw = u64::from(c) & p.mask;
-        let b = codec::bytes8(payload);
-        let b = if p.le {
-            let w = u64::from_le_bytes(b);
-            ((w & !(p.mask << p.shift)) | (raw << p.shift)).to_le_bytes()
-        } else {
-            let w = u64::from_be_bytes(b);
-            ((w & !(p.mask << p.shift)) | (raw << p.shift)).to_be_bytes()
-        };
-        codec::store8(payload, b);
-        if let Some(c) = self.checksum(m, payload) {
-            if let Some(cb) = self.crc.map(|c| c.byte) {
-                payload[cb] = c;
-            }
+        e2e::write_counter(m, payload, counter);
+        if let Some(sum) = self.checksum(m, payload) {
+            payload[c.byte] = sum;
         }
     }
 
@@ -248,24 +228,12 @@ impl Layout {
             _ => e2e::crc_ok(m, payload),
         }
     }
-
-    /// The counter's raw value in a frame of message `m` (what [`codec::extract_raw`] gives).
-    #[inline]
-    pub fn counter_raw(&self, m: &MessageDef, ci: usize, data: &[u8]) -> u64 {
-        match &self.counter {
-            Some(p) => {
-                let b = codec::bytes8(data);
-                p.raw(u64::from_le_bytes(b), u64::from_be_bytes(b))
-            }
-            None => codec::extract_raw(&m.signals[ci], data, m.size),
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::Layout;
-    use crate::dbc::codec::{decode, encode_cached, extract_raw};
+    use crate::dbc::codec::{decode, encode_cached};
     use crate::dbc::e2e::{self, Scheme};
     use crate::dbc::{Database, MessageDef};
 
@@ -332,8 +300,7 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
-    /// Decoding, the checksum, its check and the counter read give what the general functions
-    /// give, bit for bit: on random payloads, on payloads with a good checksum, and with
+    /// Decoding, the checksum and its check give what the general functions give, bit for bit: on random payloads, on payloads with a good checksum, and with
     /// out-of-range values (random payloads hit them often).
     #[test]
     fn receive_side_is_the_general_one() {
@@ -369,10 +336,6 @@ mod tests {
                 // A short frame (the monitor rejects its DLC first; the answer still agrees).
                 let short = &data[..m.size.saturating_sub(1)];
                 assert_eq!(l.crc_ok(&m, short), e2e::crc_ok(&m, short), "{}", m.name);
-                if let Some(ci) = m.counter {
-                    let want = extract_raw(&m.signals[ci], frame, m.size);
-                    assert_eq!(l.counter_raw(&m, ci, frame), want, "{}", m.name);
-                }
                 n += 1;
             }
         }

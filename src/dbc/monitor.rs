@@ -56,7 +56,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{e2e, Database};
+use super::{codec, e2e, Database};
 
 /// Failed MAC checks of one message tolerated within a second; beyond, it is out of use for a
 /// second (counted `auth_lockouts`).
@@ -655,7 +655,7 @@ fn judge(
         }
     }
     if let Some(ci) = m.counter {
-        let c = layout.counter_raw(m, ci, data) as u8;
+        let c = codec::extract_raw(&m.signals[ci], data, m.size) as u8;
         let modulus = e2e::counter_modulus(m);
         if u16::from(c) >= modulus {
             // A value the scheme never sends (profile 1's 15).

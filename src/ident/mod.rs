@@ -291,7 +291,9 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let r2 = s.engine.pulley_radius_m.powi(2);
     let tun = tunings(&with_identified(s, &f.model))?;
     let (_, ao02, ao0) = p.model.resonances_rad_s();
-    let band: Vec<f64> = frf.coherence.clone();
+    let band = &frf.coherence;
+    let coherence_min = band.iter().copied().fold(1.0, f64::min);
+    let coherence_mean = band.iter().sum::<f64>() / band.len().max(1) as f64;
     let mean_rpm = crate::rad_s_to_rpm(y.iter().sum::<f64>() / y.len().max(1) as f64);
     let min_rpm = crate::rad_s_to_rpm(y.iter().copied().fold(f64::INFINITY, f64::min));
     let crank_rpm = mean_rpm / p.model.ratio;
@@ -319,8 +321,8 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
         loop_delay_s: f.model.delay_s,
         assumed_omega0_rad_s: ao0,
         assumed_omega02_rad_s: ao02,
-        coherence_min: band.iter().copied().fold(1.0, f64::min),
-        coherence_mean: band.iter().sum::<f64>() / band.len().max(1) as f64,
+        coherence_min,
+        coherence_mean,
         excitation: cfg,
         window_s: [from, to],
         fit: f,

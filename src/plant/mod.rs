@@ -675,51 +675,47 @@ impl Plant {
             torque_limit_nm: self.inverter.torque_limit_nm(o),
             engine_indicated_nm: self.engine.indicated_nm(),
             engine_state: self.engine.state(),
-            vehicle: self.vehicle_outputs(),
+            vehicle: self.vehicle.as_ref().map(|v| VehicleOutputs {
+                speed_kmh: v.v_m_s * 3.6,
+                gear: v.gear as u8,
+                clutch: v.clutch.code(),
+                pedal: v.pedal,
+                brake: v.brake,
+                soc: v.soc,
+                battery_v: v.battery_v,
+                battery_a: v.battery_a,
+                target_kmh: v.target_kmh(self.t_s),
+            }),
             dc_link_v,
             dc_link_a,
         }
     }
 
-    fn vehicle_outputs(&self) -> Option<VehicleOutputs> {
-        self.vehicle.as_ref().map(|v| VehicleOutputs {
-            speed_kmh: v.v_m_s * 3.6,
-            gear: v.gear as u8,
-            clutch: v.clutch.code(),
-            pedal: v.pedal,
-            brake: v.brake,
-            soc: v.soc,
-            battery_v: v.battery_v,
-            battery_a: v.battery_a,
-            target_kmh: v.target_kmh(self.t_s),
-        })
-    }
-
     /// Outputs for the current state.
     pub fn outputs(&self) -> PlantOutputs {
         let x = &self.x;
-        let dc = self.dc_link();
+        let st = self.status();
         PlantOutputs {
             t_s: self.t_s,
             omega_bsg_rad_s: x.omega_bsg_rad_s,
             omega_ice_rad_s: x.omega_ice_rad_s,
-            reported_bsg_speed_rad_s: self.inverter.reported_speed_rad_s(),
-            bsg_torque_nm: self.inverter.torque_nm(),
+            reported_bsg_speed_rad_s: st.reported_bsg_speed_rad_s,
+            bsg_torque_nm: st.bsg_torque_nm,
             belt_torque_nm: self.belt_torque_nm(),
             twist_rad: x.twist_rad,
             theta_crank_rad: x.theta_crank_rad,
             engine_torque_nm: self
                 .engine
                 .crank_torque_nm(x.theta_crank_rad, x.omega_ice_rad_s),
-            engine_indicated_nm: self.engine.indicated_nm(),
-            engine_state: Some(self.engine.state()),
+            engine_indicated_nm: st.engine_indicated_nm,
+            engine_state: Some(st.engine_state),
             bsg_friction_nm: self.friction.torque_in_mode_nm(
                 self.last_mode,
                 x.omega_bsg_rad_s,
-                self.inverter.torque_nm() - self.belt_torque_nm() / self.mech.ratio,
+                st.bsg_torque_nm - self.belt_torque_nm() / self.mech.ratio,
             ),
             bsg_stuck: self.last_mode == FrictionMode::Stuck,
-            torque_limit_nm: self.inverter.torque_limit_nm(x.omega_bsg_rad_s),
+            torque_limit_nm: st.torque_limit_nm,
             slip_bsg_pct: 100.0 * self.slip_ratio[0],
             slip_crank_pct: 100.0 * self.slip_ratio[1],
             span_tension_n: match &self.slip {
@@ -739,9 +735,9 @@ impl Plant {
                 }),
                 None => [0.0; 2],
             },
-            vehicle: self.vehicle_outputs(),
-            dc_link_v: dc.0,
-            dc_link_a: dc.1,
+            vehicle: st.vehicle,
+            dc_link_v: st.dc_link_v,
+            dc_link_a: st.dc_link_a,
         }
     }
 
