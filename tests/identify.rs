@@ -355,3 +355,43 @@ fn a_sweeps_belt_swing_is_the_plants_and_a_sweep_that_stalls_the_bsg_is_told() {
         id5.warnings
     );
 }
+
+#[test]
+fn a_fast_narrow_chirp_is_fitted_from_the_design_when_its_band_edge_misleads_the_first_start() {
+    // A user's scenario that once stopped with "the loop's matrix is not finite": a belt of
+    // 52 000 N/m, a chirp of 2 N m over 5-35 Hz in 12 s. Its response's highest peak above the
+    // notch is the chirp's leakage at 35 Hz, not the belt mode (22.4 Hz), so the start read
+    // from it was far off and every fit from it ran the crank's inertia to infinity. The fit
+    // also starts from the plant the ECU assumes; with that assumption 24 % under and 19 % over
+    // the true belt it lands on the truth: Ω0 within 1 %, and Ω02 within 4 % (a chirp of
+    // 14 oct/min, between the measured +1.6 % at 13 and +3.5 % at 20 oct/min), and the fast
+    // sweep is warned of.
+    for assumed in [36000.0, 61776.0] {
+        let set: Vec<String> = [
+            "ecu.identify.signal=chirp",
+            "belt.stiffness_n_m=52000",
+            "ecu.identify.amplitude_nm=2",
+            "ecu.identify.f_min_hz=5",
+            "ecu.identify.f_max_hz=35",
+            "ecu.identify.duration_s=12",
+            "scenario.duration_s=14",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("ecu.assumed.belt_stiffness_n_m={assumed}")])
+        .collect();
+        let (s, id) = identify(&set);
+        let (o0, o02) = truth(&s);
+        let what = format!(
+            "assumed {assumed}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
+            id.omega0_rad_s, id.omega02_rad_s
+        );
+        assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
+        assert!(rel(id.omega02_rad_s, o02) < 0.04, "{what}");
+        assert!(
+            id.warnings.iter().any(|w| w.contains("oct/min")),
+            "{what}: {:?}",
+            id.warnings
+        );
+    }
+}

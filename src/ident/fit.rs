@@ -45,7 +45,30 @@ pub struct Guess {
     pub j_total_crank_kg_m2: f64,
     /// Loop delay τ.
     pub delay_s: f64,
+    /// The plant the ECU's design assumes (`[ecu.assumed]`), a second start beside the one read
+    /// from the response's notch and peak: that reading fails on a response whose band edge
+    /// holds a spurious peak (a fast chirp's leakage), and the fit then runs away.
+    pub design: Option<DesignPlant>,
 }
+
+/// The two-mass plant a design assumes (as [`TwoMassFit`]: the BSG's own inertia, the belt's
+/// stiffness and damping at the crank).
+#[derive(Debug, Clone, Copy)]
+pub struct DesignPlant {
+    /// BSG rotor inertia.
+    pub j_bsg_kg_m2: f64,
+    /// Crank inertia.
+    pub j_ice_kg_m2: f64,
+    /// Belt stiffness at the crank.
+    pub k_t_nm_rad: f64,
+    /// Belt damping at the crank.
+    pub d_t_nms_rad: f64,
+}
+
+/// How far (a factor either way) the fit may take the inertias, the belt's stiffness and its
+/// damping from the total inertia and from where it started: a bound that only a fit which ran
+/// away reaches (a real plant is within a factor of a few of any design of it).
+pub const RUN_AWAY_FACTOR: f64 = 1e3;
 
 /// The fitted model.
 #[derive(Debug, Clone, Copy, Serialize)]
@@ -115,6 +138,23 @@ pub enum FitError {
     /// The normal equations are singular.
     #[error("the fit is singular at its optimum: the response does not determine the two-mass model (is the band around both Ω02 and Ω0?)")]
     Singular,
+    /// Every start ran away: a parameter reached its bound ([`RUN_AWAY_FACTOR`]) or stopped
+    /// being finite.
+    #[error("the fit ran away ({0}): the measured response does not show the two-mass model's notch (Ω02) and peak (Ω0) clearly enough; widen the band (ecu.identify.f_min_hz, f_max_hz) around both, and excite longer or harder (duration_s, amplitude_nm)")]
+    RanAway(String),
+    /// A fitted mode lies outside the band the response was measured in: the fit extrapolated
+    /// it (a drive too stiff or too soft for the band, or no belt mode in it).
+    #[error("the fitted {name} is at {f_hz:.2} Hz, outside the measured band {lo_hz:.2}-{hi_hz:.2} Hz: it was not measured, only extrapolated; move ecu.identify's band (f_min_hz, f_max_hz) to hold both the notch Ω02 and the peak Ω0")]
+    OutOfBand {
+        /// Which mode.
+        name: &'static str,
+        /// Where the fit put it.
+        f_hz: f64,
+        /// The lowest usable bin.
+        lo_hz: f64,
+        /// The highest usable bin.
+        hi_hz: f64,
+    },
 }
 
 /// Parameters: ln J₁, ln J_ICE, ln k_T, ln d_T, ln b_c, τ, ln k_c, ln g, ln τ_g.
@@ -264,18 +304,46 @@ pub fn fit(frf: &Frf, k: &Known, g: &Guess, min_coherence: f64) -> Result<Fit, F
     if bins.len() < 8 {
         return Err(FitError::TooFewBins(bins.len()));
     }
-    let start = initial(frf, k, g);
-    // A few delays to start from (the phase wraps): the best after the fit is kept.
+    let read = initial(frf, k, g);
+    let mut starts = vec![read];
+    if let Some(d) = g.design {
+        // The design's belt and inertias, the crank's load as read from the response.
+        starts.push(TwoMassFit {
+            j_bsg_kg_m2: d.j_bsg_kg_m2,
+            j_ice_kg_m2: d.j_ice_kg_m2,
+            k_t_nm_rad: d.k_t_nm_rad,
+            d_t_nms_rad: d.d_t_nms_rad,
+            ..read
+        });
+    }
+    // Each start with a few delays (the phase wraps): the best fit that did not run away is
+    // kept.
     let mut best: Option<([f64; NP], f64, usize)> = None;
-    for dtau in [0.0, -0.5e-3, 0.5e-3, 1e-3] {
-        let mut p0 = params(&start, k.ratio);
-        p0[5] = (g.delay_s + dtau).max(0.0);
-        let (p, cost, it) = levenberg_marquardt(p0, frf, &bins, k);
-        if best.as_ref().is_none_or(|b| cost < b.1) {
-            best = Some((p, cost, it));
+    let mut ran_away = None;
+    for start in &starts {
+        let p_start = params(start, k.ratio);
+        let bounds = Bounds::around(&p_start, g.j_total_crank_kg_m2);
+        for dtau in [0.0, -0.5e-3, 0.5e-3, 1e-3] {
+            let mut p0 = p_start;
+            p0[5] = (g.delay_s + dtau).max(0.0);
+            let (p, cost, it) = levenberg_marquardt(p0, frf, &bins, k, &bounds);
+            if let Some(why) = bounds.reached(&p, k.ratio) {
+                ran_away.get_or_insert(why);
+                continue;
+            }
+            if cost.is_finite() && best.as_ref().is_none_or(|b| cost < b.1) {
+                best = Some((p, cost, it));
+            }
         }
     }
-    let (p, cost, iterations) = best.ok_or(FitError::Singular)?;
+    let (p, cost, iterations) = match best {
+        Some(b) => b,
+        None => {
+            return Err(FitError::RanAway(
+                ran_away.unwrap_or_else(|| "no start gave a finite residual".into()),
+            ))
+        }
+    };
     let n = 2 * bins.len();
     let jac = jacobian(&p, frf, &bins, k);
     let s2 = cost / (n as f64 - NP as f64).max(1.0);
@@ -306,6 +374,18 @@ pub fn fit(frf: &Frf, k: &Known, g: &Guess, min_coherence: f64) -> Result<Fit, F
     };
     let o02 = |p: &[f64; NP]| (p[2].exp() / p[1].exp()).sqrt();
     let o01 = |p: &[f64; NP]| (p[2].exp() / p[0].exp()).sqrt();
+    let (lo_hz, hi_hz) = (frf.f_hz[bins[0].0], frf.f_hz[bins[bins.len() - 1].0]);
+    for (name, omega) in [("Ω02", o02(&p)), ("Ω0", o0(&p))] {
+        let f_hz = omega / (2.0 * std::f64::consts::PI);
+        if !(lo_hz..=hi_hz).contains(&f_hz) {
+            return Err(FitError::OutOfBand {
+                name,
+                f_hz,
+                lo_hz,
+                hi_hz,
+            });
+        }
+    }
     let model = unpack(&p, k.ratio);
     let (j1, j2) = (p[0].exp(), p[1].exp());
     Ok(Fit {
@@ -336,11 +416,61 @@ fn jacobian(p: &[f64; NP], frf: &Frf, bins: &[(usize, f64)], k: &Known) -> DMatr
     j
 }
 
+/// The box the fit keeps its inertias, stiffness and damping in (their logarithms, p[0..4]).
+struct Bounds {
+    lo: [f64; 4],
+    hi: [f64; 4],
+}
+
+impl Bounds {
+    /// [`RUN_AWAY_FACTOR`] either way of the start, and the inertias no larger than that factor
+    /// times the total.
+    fn around(p: &[f64; NP], j_total_crank_kg_m2: f64) -> Self {
+        let f = RUN_AWAY_FACTOR.ln();
+        let mut lo = [0.0; 4];
+        let mut hi = [0.0; 4];
+        for i in 0..4 {
+            lo[i] = p[i] - f;
+            hi[i] = p[i] + f;
+        }
+        let j_max = (RUN_AWAY_FACTOR * j_total_crank_kg_m2).ln();
+        hi[0] = hi[0].min(j_max);
+        hi[1] = hi[1].min(j_max);
+        Bounds { lo, hi }
+    }
+
+    fn clamp(&self, q: &mut [f64; NP]) {
+        for (i, v) in q.iter_mut().enumerate().take(4) {
+            *v = v.clamp(self.lo[i], self.hi[i]);
+        }
+    }
+
+    /// Which parameter a fit ended on a bound of (or not finite), named for the user.
+    fn reached(&self, p: &[f64; NP], ratio: f64) -> Option<String> {
+        const NAMES: [&str; 4] = [
+            "the BSG's inertia",
+            "the crank's inertia",
+            "the belt's stiffness",
+            "the belt's damping",
+        ];
+        if let Some(i) = p.iter().position(|v| !v.is_finite()) {
+            return Some(format!("parameter {i} is not finite"));
+        }
+        let m = unpack(p, ratio);
+        let value = [m.j_bsg_kg_m2, m.j_ice_kg_m2, m.k_t_nm_rad, m.d_t_nms_rad];
+        let unit = ["kg m²", "kg m²", "N m/rad", "N m s/rad"];
+        (0..4)
+            .find(|&i| p[i] <= self.lo[i] + 1e-9 || p[i] >= self.hi[i] - 1e-9)
+            .map(|i| format!("{} went to {:.4e} {}", NAMES[i], value[i], unit[i]))
+    }
+}
+
 fn levenberg_marquardt(
     mut p: [f64; NP],
     frf: &Frf,
     bins: &[(usize, f64)],
     k: &Known,
+    bounds: &Bounds,
 ) -> ([f64; NP], f64, usize) {
     let mut r = residuals(&p, frf, bins, k);
     let mut cost = r.norm_squared();
@@ -370,6 +500,7 @@ fn levenberg_marquardt(
             q[7] = q[7].max(-30.0);
             q[8] = q[8].clamp(-12.0, 3.0);
             q[5] = q[5].clamp(0.0, 0.2);
+            bounds.clamp(&mut q);
             let rq = residuals(&q, frf, bins, k);
             let cq = rq.norm_squared();
             if cq.is_finite() && cq < cost {
@@ -434,6 +565,7 @@ mod tests {
             &Guess {
                 j_total_crank_kg_m2: 0.8 * (truth.j_ice_kg_m2 + truth.j_bsg_kg_m2 * 2.14 * 2.14),
                 delay_s: 0.001,
+                design: None,
             },
             0.5,
         )
@@ -449,5 +581,55 @@ mod tests {
         assert!(rel(fit.omega02_rad_s.value, o02) < 1e-4);
         // Exact data: the bounds are tiny.
         assert!(fit.omega0_rad_s.ci95 < 1e-3 * fit.omega0_rad_s.value);
+    }
+
+    #[test]
+    fn a_response_without_a_belt_mode_is_refused_not_fitted_to_infinity() {
+        // A rigid drive: the BSG and the crank as one inertia behind the loop's lags, no notch
+        // and no peak anywhere in 2-40 Hz. A two-mass model fits it only with its modes outside
+        // the band (measured: a crank of 1e-4 kg m², Ω0 at 292 Hz), or by running an inertia or
+        // the belt to its bound: either is said, instead of a model that is not finite or a
+        // resonance nobody measured.
+        let k = Known {
+            ratio: 2.14,
+            torque_lag_s: 0.00016,
+            speed_filter_s: 0.0005,
+            sample_s: 0.0,
+        };
+        let j_total = 0.12 + 0.0037 * 2.14 * 2.14;
+        let f_hz: Vec<f64> = (4..=80).map(|i| i as f64 * 0.5).collect();
+        let h: Vec<Complex<f64>> = f_hz
+            .iter()
+            .map(|&f| {
+                let s = Complex::new(0.0, 2.0 * std::f64::consts::PI * f);
+                k.ratio * k.ratio * (-s * 0.002).exp()
+                    / (j_total * s * (1.0 + s * k.torque_lag_s) * (1.0 + s * k.speed_filter_s))
+            })
+            .collect();
+        let frf = Frf {
+            re: h.iter().map(|c| c.re).collect(),
+            im: h.iter().map(|c| c.im).collect(),
+            coherence: vec![0.98; f_hz.len()],
+            f_hz,
+            segments: 9,
+        };
+        let guess = Guess {
+            j_total_crank_kg_m2: j_total,
+            delay_s: 0.001,
+            design: Some(DesignPlant {
+                j_bsg_kg_m2: 0.0037,
+                j_ice_kg_m2: 0.12,
+                k_t_nm_rad: 269.4,
+                d_t_nms_rad: 0.0567,
+            }),
+        };
+        match fit(&frf, &k, &guess, 0.5) {
+            Err(FitError::RanAway(why)) => {
+                assert!(why.contains("went to") || why.contains("finite"), "{why}")
+            }
+            Err(FitError::OutOfBand { f_hz, hi_hz, .. }) => assert!(f_hz > hi_hz, "{f_hz}"),
+            Err(FitError::Singular) => {}
+            other => panic!("a rigid drive fitted as a belt: {other:?}"),
+        }
     }
 }

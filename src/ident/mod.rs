@@ -286,6 +286,12 @@ pub fn identify(s: &Scenario, rows: &[EcuRow]) -> Result<Identification, IdentEr
     let guess = fit::Guess {
         j_total_crank_kg_m2: p.model.j_bsg_kg_m2 * i2 + p.model.j_ice_kg_m2,
         delay_s: s.ecu.loop_delay_s + p.dead_time_s + 0.5 * dt,
+        design: Some(fit::DesignPlant {
+            j_bsg_kg_m2: p.model.j_bsg_kg_m2,
+            j_ice_kg_m2: p.model.j_ice_kg_m2,
+            k_t_nm_rad: p.model.k_t_nm_rad,
+            d_t_nms_rad: p.model.d_t_nms_rad,
+        }),
     };
     let f = fit::fit(&frf, &known, &guess, MIN_COHERENCE)?;
     let r2 = s.engine.pulley_radius_m.powi(2);
