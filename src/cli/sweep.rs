@@ -136,10 +136,11 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
             });
             bsg_hil::sim::output::write_json(&a.out.join("sweep-run.json"), &cost)?;
             out!(
-                "sweep {}: shard {shard} of a {n}-point grid: {mine} runs in {:.2} s on {} threads ({:.1} runs per s)",
+                "sweep {}: shard {shard} of a {n}-point grid: {mine} runs in {:.2} s on {} thread{} ({:.1} runs per s)",
                 spec.scenario.display(),
                 o.wall_s,
                 o.jobs,
+                if o.jobs == 1 { "" } else { "s" },
                 mine as f64 / o.wall_s.max(1e-9)
             )?;
             out!(

@@ -236,6 +236,7 @@ pub fn run(spec: &SweepSpec, jobs: usize) -> Result<Outcome, Vec<SweepError>> {
     Ok(Outcome {
         results: Results {
             scenario: spec.scenario.display().to_string(),
+            scenario_fingerprint: scenario_fingerprint(spec),
             base_set: spec.base_set.clone(),
             grid: spec.grid.clone(),
             shard: spec.shard,
@@ -244,6 +245,51 @@ pub fn run(spec: &SweepSpec, jobs: usize) -> Result<Outcome, Vec<SweepError>> {
         wall_s,
         jobs,
     })
+}
+
+/// What the sweep's base scenario (the file with the sweep's own `--set`s) amounts to, for
+/// `sweep merge` to refuse shards run against different versions of it: a 64-bit FNV-1a hash,
+/// in hex, of the scenario as loaded (includes resolved, defaults filled; the DBC and key
+/// files' paths left out, so shards run from different checkouts agree) and of the DBC files'
+/// contents. Empty when the base does not load on its own (then only its path is compared).
+pub fn scenario_fingerprint(spec: &SweepSpec) -> String {
+    let Ok(mut s) = Scenario::load(&spec.scenario, &spec.base_set) else {
+        return String::new();
+    };
+    let dbc = std::mem::take(&mut s.bus.dbc.0);
+    for a in s.bus.secoc.values_mut() {
+        a.key_file = PathBuf::new();
+    }
+    let Ok(text) = toml::to_string(&s) else {
+        return String::new();
+    };
+    let mut h = Fnv::default();
+    h.write(text.as_bytes());
+    for f in &dbc {
+        h.write(&[0xFF]);
+        match std::fs::read(f) {
+            Ok(bytes) => h.write(&bytes),
+            Err(_) => return String::new(),
+        }
+    }
+    format!("{:016x}", h.0)
+}
+
+/// FNV-1a, 64 bits (stable across builds and machines, unlike the standard hasher).
+struct Fnv(u64);
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
 }
 
 /// The keys of a row's summary, for documentation and checks.

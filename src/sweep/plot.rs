@@ -40,7 +40,10 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
         }
     }
     let mut out: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
-    let mut others: BTreeMap<String, std::collections::BTreeSet<String>> = BTreeMap::new();
+    // Each other parameter's values at each (x, --by) point: more than one there and the plot
+    // would mix rows (a key zipped with x has one value per x, and is no ambiguity).
+    type At = (String, String, String);
+    let mut others: BTreeMap<At, std::collections::BTreeSet<String>> = BTreeMap::new();
     let mut y_seen = false;
     let mut matched = false;
     for row in &r.rows {
@@ -66,9 +69,18 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
             continue;
         }
         matched = true;
+        let at_x = get(&p.x).unwrap_or_default().to_string();
+        let at_by =
+            p.by.as_deref()
+                .and_then(get)
+                .unwrap_or_default()
+                .to_string();
         for (k, v) in &row.params {
             if *k != p.x && Some(k) != p.by.as_ref() && !p.filter.iter().any(|(f, _)| f == k) {
-                others.entry(k.clone()).or_default().insert(v.clone());
+                others
+                    .entry((k.clone(), at_x.clone(), at_by.clone()))
+                    .or_default()
+                    .insert(v.clone());
             }
         }
         let x = get(&p.x)
@@ -87,9 +99,9 @@ pub fn series(r: &Results, p: &PlotSpec) -> Result<BTreeMap<String, Vec<(f64, f6
                 .unwrap_or_else(|| p.y.clone());
         out.entry(label).or_default().push((x, y));
     }
-    if let Some((k, v)) = others.iter().find(|(_, v)| v.len() > 1) {
+    if let Some(((k, _, _), v)) = others.iter().find(|(_, v)| v.len() > 1) {
         return Err(format!(
-            "the rows also vary in `{k}` ({} values): hold it with --where {k}=VALUE or plot it with --by",
+            "the rows also vary in `{k}` ({} values at one x): hold it with --where {k}=VALUE or plot it with --by",
             v.len()
         ));
     }

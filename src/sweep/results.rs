@@ -30,6 +30,8 @@ pub struct Row {
 pub struct Results {
     /// The scenario file as given.
     pub scenario: String,
+    /// What it amounts to ([`super::scenario_fingerprint`]).
+    pub scenario_fingerprint: String,
     /// The sweep's own `--set`s.
     pub base_set: Vec<String>,
     /// The grid.
@@ -45,6 +47,9 @@ pub struct Results {
 #[serde(deny_unknown_fields)]
 struct ResultsFile {
     scenario: String,
+    // Absent from the results of builds before it: such shards compare by path alone.
+    #[serde(default)]
+    scenario_fingerprint: String,
     base_set: Vec<String>,
     grid: serde_json::Value,
     #[allow(dead_code)] // checked for its form; shards of any split merge
@@ -178,7 +183,7 @@ pub enum MergeError {
         file: PathBuf,
         /// The first file.
         first: PathBuf,
-        /// Scenario, --set or grid.
+        /// The scenario, --set, the grid or the scenario's content.
         what: &'static str,
     },
     /// A point in two inputs with different results.
@@ -231,6 +236,8 @@ pub fn merge(dirs: &[PathBuf], partial: bool) -> Result<Results, MergeError> {
                 Some("--set")
             } else if r.grid != r0.grid {
                 Some("the grid")
+            } else if r.scenario_fingerprint != r0.scenario_fingerprint {
+                Some("the scenario's content")
             } else {
                 None
             };
@@ -285,6 +292,7 @@ pub fn merge(dirs: &[PathBuf], partial: bool) -> Result<Results, MergeError> {
     }
     Ok(Results {
         scenario: r0.scenario,
+        scenario_fingerprint: r0.scenario_fingerprint,
         base_set: r0.base_set,
         grid,
         shard: Shard::ALL,

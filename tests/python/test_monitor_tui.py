@@ -29,12 +29,19 @@ def screen(name):
 
 
 def wait_for(name, text, timeout=30.0, absent=None):
-    """The screen once it shows `text` (and, with `absent`, no longer shows that)."""
+    """The screen once it shows `text` (and, with `absent`, no longer shows that). With `absent`
+    the condition must hold on two captures in a row: a capture taken while the terminal is
+    being redrawn (seen on a loaded host: "Enter aply") can lack a text that is still there."""
     end = host_now() + timeout
+    held = 0
     while host_now() < end:
         s = screen(name)
         if text in s and (absent is None or absent not in s):
-            return s
+            held += 1
+            if absent is None or held >= 2:
+                return s
+        else:
+            held = 0
         time.sleep(0.2)
     raise AssertionError(f"{text!r} never shown (without {absent!r}); the screen:\n{screen(name)}")
 
@@ -73,7 +80,7 @@ def test_the_tui_on_a_replayed_log(bsg_hil, root, tmp_path, session):
     # Keys: a filter, pause, then quit.
     tmux("send-keys", "-t", session, "/", "I", "N", "V", "Enter")
     # Applied: the title shows it, the editing line ("filter: INV_ (Enter apply...") is gone.
-    s = wait_for(session, "filter: INV", absent="Enter apply")
+    s = wait_for(session, "filter: INV", absent="Esc clear")
     assert "INV_Status" in s and "ECU_TorqueReq" not in s
     tmux("send-keys", "-t", session, "p")
     wait_for(session, "[PAUSED]")

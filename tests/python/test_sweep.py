@@ -83,6 +83,35 @@ def test_shards_merged_equal_the_whole_grid_byte_for_byte(bsg_hil, root, tmp_pat
     assert m.returncode == 2 and "not the same sweep" in m.stderr and "--set" in m.stderr, m.stderr
 
 
+def test_shards_of_a_scenario_edited_between_them_are_refused(bsg_hil, root, tmp_path):
+    # The same path, --set and grid, but the file (or its DBC) changed between the shards: the
+    # rows would mix two plants. results.json carries a fingerprint of what the scenario
+    # amounts to; merge compares it.
+    sc = tmp_path / "edited.toml"
+    sc.write_text(f'include = "{root}/config/engine-start.toml"\n')
+    grid = tmp_path / "grid.toml"
+    grid.write_text('[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n')
+
+    def shard(i, out):
+        p = subprocess.run([str(bsg_hil), "sweep", str(sc), "--grid", str(grid), "--shard", f"{i}/2", "--jobs", "1",
+                            "--out", str(out)], cwd=root, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stdout + p.stderr
+        return json.loads((out / "results.json").read_text())["scenario_fingerprint"]
+
+    f1 = shard(1, tmp_path / "a1")
+    f2 = shard(2, tmp_path / "a2")
+    assert f1 == f2 and len(f1) == 16
+    m = subprocess.run([str(bsg_hil), "sweep", "merge", str(tmp_path / "a1"), str(tmp_path / "a2"),
+                        "--out", str(tmp_path / "ok")], cwd=root, capture_output=True, text=True)
+    assert m.returncode == 0, m.stderr
+    sc.write_text(sc.read_text() + "[belt]\ndamping_n_s_m = 9.0\n")
+    assert shard(2, tmp_path / "b2") != f1
+    m = subprocess.run([str(bsg_hil), "sweep", "merge", str(tmp_path / "a1"), str(tmp_path / "b2"),
+                        "--out", str(tmp_path / "bad")], cwd=root, capture_output=True, text=True)
+    assert m.returncode == 2 and "not the same sweep" in m.stderr and "content" in m.stderr, m.stderr
+    assert not (tmp_path / "bad" / "results.csv").exists()
+
+
 def test_two_threads_take_at_most_six_tenths_of_one(bsg_hil, root, tmp_path):
     """The runs' wall time (as sweep-run.json reports it, loading excluded), one and two threads
     alternately (which first alternates too), five times each in one sitting; the median ratio
@@ -156,6 +185,16 @@ def test_a_fault_axis_and_a_plot(bsg_hil, root, tmp_path):
     p = subprocess.run([str(bsg_hil), "sweep", "plot", str(d), "--y", "start_vibration_nm", "--x", "belt.stiffness_n_m"],
                        cwd=root, capture_output=True, text=True)
     assert p.returncode == 2 and "also vary in" in p.stderr, p.stderr
+    # A key zipped with x takes one value per x: no ambiguity, nothing to hold.
+    z = tmp_path / "z.toml"
+    z.write_text('[[axis]]\nzip = { "belt.stiffness_n_m" = [33264.0, 61776.0], "belt.damping_n_s_m" = [13.0, 7.0] }\n'
+                 '[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n')
+    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(z), "--out", str(tmp_path / "z")],
+                       cwd=root, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([str(bsg_hil), "sweep", "plot", str(tmp_path / "z"), "--y", "start_vibration_nm",
+                        "--x", "belt.stiffness_n_m", "--by", "ecu.tuning"], cwd=root, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
     # --where compares numbers as numbers; a value no row has is said as such.
     p = subprocess.run([str(bsg_hil), "sweep", "plot", str(d), "--y", "t_750rpm_s", "--x", "ecu.loop_delay_s",
                         "--by", "ecu.tuning", "--where", "belt.stiffness_n_m=47520"], cwd=root, capture_output=True, text=True)
