@@ -322,3 +322,46 @@ fn a_replay_that_captures_nothing_voids_the_run() {
         .as_deref()
         .is_some_and(|f| f.contains("no frame of BENCH_Control")));
 }
+
+#[test]
+fn a_safe_state_under_a_rate_limit_sends_zero_torque_at_once() {
+    // The inverter's status lost for 20 ms at 50 ms, the envelope limiting the request's rate
+    // to 2 N m per cycle: the ECU's safe state sends mode off, enable 0 and 0 N m in the same
+    // frame (README "Safety behaviour"), not the torque it had ramping down under the limit.
+    // Read from the wire (every frame the plant received), decoded by the DBC.
+    let (s, db) = scenario(&["envelope.max_torque_rate_nm_s=2000"]);
+    let sc = FaultScenario::load(Path::new("tests/faults/burst-drop-speed.toml"), &db).unwrap();
+    let (r, _) = sim::run_logged(&s, s.ecu.tuning, Some(&sc), true).unwrap();
+    let (mi, m) = db.by_name("ECU_TorqueReq").unwrap();
+    let sig = |name: &str| m.signals.iter().position(|x| x.name == name).unwrap();
+    let (torque, mode, enable) = (sig("TorqueReq"), sig("OpMode"), sig("Enable"));
+    let (mut off, mut on_large, mut cut) = (0, 0, 0);
+    let mut was_on_nm = 0.0f64;
+    for (t, f) in &r.bus_log {
+        if db.by_id(f.id, f.extended).map(|(i, _)| i) != Some(mi) {
+            continue;
+        }
+        let mut v = vec![0.0; m.signals.len()];
+        bsg_hil::dbc::codec::decode(m, f.payload(), &mut v);
+        if v[enable] == 0.0 || v[mode] == 0.0 {
+            off += 1;
+            cut += usize::from(was_on_nm.abs() > 5.0);
+            assert_eq!(
+                v[torque], 0.0,
+                "at {t} s: torque {} N m with the torque off",
+                v[torque]
+            );
+            was_on_nm = 0.0;
+        } else {
+            on_large += usize::from(v[torque].abs() > 20.0);
+            was_on_nm = v[torque];
+        }
+    }
+    // The check saw what matters: torque on at the start, and the torque cut off from it by the
+    // safe state (the frame after one with more than 5 N m).
+    assert!(
+        on_large > 10 && off > 10,
+        "{on_large} frames on above 20 N m, {off} off"
+    );
+    assert!(cut >= 1, "no frame with the torque cut from on: {cut}");
+}

@@ -17,7 +17,8 @@
 //! (`disarmed`), naming the ones that failed.
 //!
 //! **The envelope**, in the output stage after the controller, on every bus: |torque| ≤
-//! `max_torque_nm`, its change ≤ `max_torque_rate_nm_s`, zero torque while the BSG is above
+//! `max_torque_nm`, its change ≤ `max_torque_rate_nm_s` (with the torque on: a request with it
+//! off is zero at once, never ramped down), zero torque while the BSG is above
 //! `max_bsg_speed_rpm`, and at most `max_torque_time_s` in torque control (a breach: disarm).
 //! Every clamp is counted.
 
@@ -311,6 +312,12 @@ impl Envelope {
         torque_on: bool,
         dt_s: f64,
     ) -> Result<f64, &'static str> {
+        // A request with the torque off is zero at once, not ramped down: the rate limit keeps
+        // torque from jumping at the belt; it never holds torque up in a safe state or a stop.
+        if !torque_on {
+            self.last_nm = 0.0;
+            return Ok(0.0);
+        }
         let mut t = if torque_nm.is_finite() {
             torque_nm
         } else {
@@ -484,5 +491,33 @@ mod tests {
                 && c.breaches == 1,
             "{c:?}"
         );
+    }
+
+    #[test]
+    fn torque_off_is_zero_at_once_whatever_the_rate_limit() {
+        // A safe state entered at 50 N m: the request sent with the torque off is 0 in that
+        // very cycle, not 40, 30, ... down the 10 N m-per-cycle ramp; and the next torque on
+        // ramps up from 0 again.
+        let mut e = Envelope::new(
+            EnvelopeConfig {
+                max_torque_nm: None,
+                max_torque_rate_nm_s: Some(1000.0),
+                max_bsg_speed_rpm: None,
+                max_torque_time_s: None,
+                disarm_cycles: 3,
+            },
+            75.0,
+        );
+        for _ in 0..5 {
+            e.apply(50.0, 0.0, true, 0.01).unwrap();
+        }
+        assert_eq!(e.apply(50.0, 0.0, true, 0.01), Ok(50.0));
+        assert_eq!(e.apply(0.0, 0.0, false, 0.01), Ok(0.0));
+        assert_eq!(
+            e.apply(50.0, 0.0, false, 0.01),
+            Ok(0.0),
+            "off: zero whatever is asked"
+        );
+        assert_eq!(e.apply(50.0, 0.0, true, 0.01), Ok(10.0));
     }
 }
