@@ -416,6 +416,46 @@ fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
     );
 }
 
+#[test]
+fn a_declared_range_wider_than_the_bits_is_warned_of_and_refused_where_a_role_needs_it() {
+    // TorqueReq in 12 bits at 0.02 N m carries ±40.96 N m, but still declares [-100|100]: valid
+    // DBC syntax, so `dbc check` passes it with a warning; the torque request role (±75 N m)
+    // cannot run on it: refused at load, not found as frames that fail to encode in the run.
+    let d = tmpdir("bits");
+    let dbc = d.join("narrow.dbc");
+    let text = std::fs::read_to_string("dbc/bsg_p0.dbc").unwrap();
+    let narrow = text.replace(
+        "SG_ TorqueReq : 16|16@1- (0.01,0) [-100|100]",
+        "SG_ TorqueReq : 16|12@1- (0.02,0) [-100|100]",
+    );
+    assert_ne!(narrow, text);
+    std::fs::write(&dbc, narrow).unwrap();
+    let out = bin()
+        .args(["dbc", "check", dbc.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("ECU_TorqueReq.TorqueReq") && err.contains("wider than its 12 bits"),
+        "{err}"
+    );
+    fails_with_2(
+        &[
+            "sim",
+            "config/engine-start.toml",
+            "--set",
+            &format!("bus.dbc={}", dbc.display()),
+        ],
+        &[
+            "torque_request",
+            "12 bits",
+            "carry only [-40.96",
+            "wider than its bits",
+        ],
+    );
+}
+
 /// A vendor's mapping that cannot work is refused at load (exit 2, the file and the role named),
 /// never sent as something else: codes the signal cannot carry, two modes on one code, a name
 /// where a code belongs, a state the ECU could not recognise, an inverter role left bound to the
@@ -552,5 +592,50 @@ fn release_assumed_and_inverter_keys_are_checked() {
             "ecu.release.ramp_s=0.5",
         ],
         &["ecu.release", "ecu.hybrid.belt_damping_zeta"],
+    );
+}
+
+#[test]
+fn the_printed_scenario_loads_again_from_anywhere_and_bad_roles_are_refused() {
+    // README: `bsg-hil config` prints the scenario as it will run, validated, and its output
+    // loads again as a scenario. Saved in another directory (the DBC and key paths would
+    // otherwise resolve against it), the printed file gives the same printout.
+    let d = tmpdir("printed");
+    for cfg in ["config/engine-start.toml", "config/engine-start-secoc.toml"] {
+        let out = bin().args(["config", cfg]).output().unwrap();
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let f = d.join("printed.toml");
+        std::fs::write(&f, &out.stdout).unwrap();
+        let again = bin()
+            .args(["config", f.to_str().unwrap()])
+            .current_dir(std::env::temp_dir())
+            .output()
+            .unwrap();
+        assert_eq!(
+            again.status.code(),
+            Some(0),
+            "{cfg}: {}",
+            String::from_utf8_lossy(&again.stderr)
+        );
+        assert_eq!(
+            String::from_utf8_lossy(&again.stdout),
+            String::from_utf8_lossy(&out.stdout),
+            "{cfg}"
+        );
+    }
+    // What sim refuses, config refuses too (it is the check a user runs first).
+    fails_with_2(
+        &[
+            "config",
+            "config/engine-start.toml",
+            "--set",
+            "bus.roles.torque_request=ECU_TorqueReq.Nope",
+        ],
+        &["torque_request", "no signal `Nope`"],
     );
 }

@@ -38,7 +38,21 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let path = a.scenario.expect("required by clap");
-    let s = Scenario::load(&path, &a.set)?;
+    let mut s = Scenario::load(&path, &a.set)?;
+    // What `sim` and the processes check before they run, checked here too: the DBC loads with
+    // its [bus.e2e] and [bus.secoc], and the roles resolve against it.
+    if s.bus.link == bsg_hil::config::LinkKind::Dbc {
+        let db = s.load_dbc()?;
+        s.resolve_roles(&db)?;
+    }
+    // File paths absolute: the output loads again wherever it is saved (they are resolved
+    // against the file that names them, and this output is a file of its own).
+    for f in &mut s.bus.dbc.0 {
+        *f = std::path::absolute(&*f).unwrap_or_else(|_| f.clone());
+    }
+    for a in s.bus.secoc.values_mut() {
+        a.key_file = std::path::absolute(&a.key_file).unwrap_or_else(|_| a.key_file.clone());
+    }
     out!("{}", toml::to_string_pretty(&s)?)?;
     Ok(())
 }

@@ -112,6 +112,18 @@ pub fn check(files: &[PathBuf], as_json: bool) -> anyhow::Result<()> {
     let mut out = std::io::stdout().lock();
     for f in files {
         let db = Database::load(f)?;
+        // Valid DBC, but values the range admits cannot be sent: said, not refused (the
+        // roles' check refuses it where a role needs those values).
+        for m in &db.messages {
+            for sd in &m.signals {
+                if let Some((lo, hi)) = sd.range_beyond_bits() {
+                    eprintln!(
+                        "{}: warning: {}.{}: its range [{}, {}] is wider than its {} bits carry ([{lo}, {hi}]): a value beyond them cannot be encoded",
+                        f.display(), m.name, sd.name, sd.min, sd.max, sd.size
+                    );
+                }
+            }
+        }
         if as_json {
             writeln!(out, "{}", serde_json::to_string(&summary_json(&db))?)?;
         } else {

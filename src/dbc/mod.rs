@@ -169,6 +169,30 @@ impl SignalDef {
         !(self.min == 0.0 && self.max == 0.0)
     }
 
+    /// The physical values an integer signal's bits can carry, lowest first (its raw range
+    /// times the factor plus the offset); `None` for a float signal.
+    pub fn raw_span(&self) -> Option<(f64, f64)> {
+        let n = self.size.min(64) as i32;
+        let (lo, hi) = match self.kind {
+            ValueKind::Unsigned => (0.0, 2f64.powi(n) - 1.0),
+            ValueKind::Signed => (-(2f64.powi(n - 1)), 2f64.powi(n - 1) - 1.0),
+            ValueKind::Float32 | ValueKind::Float64 => return None,
+        };
+        let (a, b) = (
+            lo * self.factor + self.offset,
+            hi * self.factor + self.offset,
+        );
+        Some((a.min(b), a.max(b)))
+    }
+
+    /// Where the declared range `[min, max]` goes beyond what the bits carry (a value there is
+    /// valid by the DBC but cannot be encoded): the span the bits carry.
+    pub fn range_beyond_bits(&self) -> Option<(f64, f64)> {
+        let (lo, hi) = self.raw_span()?;
+        let tol = 0.5 * self.factor.abs();
+        (self.has_range() && (self.min < lo - tol || self.max > hi + tol)).then_some((lo, hi))
+    }
+
     /// Label of a raw value from the value table.
     pub fn label(&self, raw: i64) -> Option<&str> {
         self.values

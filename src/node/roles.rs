@@ -952,6 +952,23 @@ impl Resolved {
                         sd.min, sd.max, spec.unit, sig4(dlo), sig4(dhi))));
                 }
             }
+            // And its bits: a declared range wider than they carry passes the check above, and
+            // every frame with a value beyond them would fail to encode and not be sent.
+            if let (Some((lo, hi)), Some((blo, bhi))) = (span, sd.raw_span()) {
+                let (a, c) = (bd.to_dbc(lo), bd.to_dbc(hi));
+                let (dlo, dhi) = (a.min(c), a.max(c));
+                let tol = 0.5 * sd.factor.abs() + 1e-9 * (dhi - dlo).abs().max(1.0);
+                if blo > dlo + tol || bhi < dhi - tol {
+                    return Err(err(dotted, format!(
+                        "its {} bits (factor {}, offset {}) carry only [{}, {}] in the DBC's units, not [{lo}, {hi}] {} (that is [{}, {}]){}",
+                        sd.size, sd.factor, sd.offset, sig4(blo), sig4(bhi), spec.unit, sig4(dlo), sig4(dhi),
+                        if sd.range_beyond_bits().is_some() {
+                            format!("; its declared range [{}, {}] is wider than its bits", sd.min, sd.max)
+                        } else {
+                            String::new()
+                        })));
+                }
+            }
             // The inverter's roles live in the inverter's DBC: one bound elsewhere (say, the
             // bench network's own INV_Power, left over from an included file) would be read
             // from a message the real inverter never sends.

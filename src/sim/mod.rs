@@ -738,6 +738,17 @@ pub fn run_logged(
             s.ecu.loop_delay_s, loop_delay_s
         ));
     }
+    if let Some(b) = &bus {
+        for (node, tx) in [("plant", &b.plant.stats.tx), ("ECU", &b.ecu.stats.tx)] {
+            let lost = tx.send_errors + tx.send_queue_full;
+            if lost > 0 {
+                summary.warnings.push(format!(
+                    "the {node} could not send {lost} frames (a value its DBC signal cannot carry, or the bus refused them): bus.{}.tx",
+                    node.to_lowercase()
+                ));
+            }
+        }
+    }
     summary.bus = bus;
     Ok((
         SimRun {
