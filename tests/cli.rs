@@ -639,3 +639,46 @@ fn the_printed_scenario_loads_again_from_anywhere_and_bad_roles_are_refused() {
         &["torque_request", "no signal `Nope`"],
     );
 }
+
+#[test]
+fn a_fault_scenario_that_never_acts_fails_the_run() {
+    // tests/faults/bad-crc.toml corrupts ECU_TorqueReq; on the vendor inverter's bus the ECU
+    // sends the vendor's request message instead, so the fault has no frame to act on. The
+    // run tests nothing of it: exit 1, the fault and the message named (it passed with exit 0
+    // and "0 events" before). On the bench's own bus it acts and the run passes.
+    let d = tmpdir("inert");
+    let out = bin()
+        .args([
+            "sim",
+            "config/vendor-inverter.toml",
+            "--faults",
+            "tests/faults/bad-crc.toml",
+            "--out",
+        ])
+        .arg(d.join("vendor"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("fault 0 (bad_crc of ECU_TorqueReq") && err.contains("never acted"),
+        "{err}"
+    );
+    let ok = bin()
+        .args([
+            "sim",
+            "config/engine-start.toml",
+            "--faults",
+            "tests/faults/bad-crc.toml",
+            "--out",
+        ])
+        .arg(d.join("bench"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        ok.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+}

@@ -146,6 +146,21 @@ fn run_sim(
                 // As the gateway: a fault that could not happen voids the run.
                 anyhow::bail!("the fault scenario could not run as written, the run is void: {f}");
             }
+            if !acc.inert.is_empty() {
+                anyhow::bail!(
+                    "the fault scenario did not act as written, the run tests nothing of it: {}",
+                    acc.inert.join("; ")
+                );
+            }
+            if !acc.ok() {
+                // As `campaign`: a rejection no fault explains, a frame a fault guaranteed
+                // to be rejected accepted, a fault undetected for no accepted reason.
+                anyhow::bail!(
+                    "the fault account has {} problems (above; {}/faults-account.json)",
+                    acc.problems().len(),
+                    dir.display()
+                );
+            }
         }
         runs.push(r);
     }

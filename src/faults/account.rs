@@ -66,6 +66,10 @@ pub struct Account {
     pub undetected: Vec<String>,
     /// The gateway's deliveries and the monitor's verdicts do not pair (a bug of the tap).
     pub tap_mismatch: Option<String>,
+    /// Faults certain to act (probability 1) that never did: no frame of their message passed
+    /// in their window. Such a run tests nothing of them (`sim --faults` stops with exit 1); a
+    /// campaign's random faults are not held to it.
+    pub inert: Vec<String>,
 }
 
 impl Account {
@@ -359,6 +363,28 @@ pub fn account(
                 "the {} was handed {k} frames, its monitor judged {}",
                 side_name(side),
                 frames.len()
+            ));
+        }
+    }
+    for (i, f) in sc.faults.iter().enumerate() {
+        if acc.faults[i].events == 0 && f.probability >= 1.0 {
+            let msg = f.message.map(|m| db.messages[m].name.as_str());
+            let dir = match f.direction {
+                Some(super::scenario::Dir::AToB) => " from the ECU to the plant",
+                Some(super::scenario::Dir::BToA) => " from the plant to the ECU",
+                None => "",
+            };
+            acc.inert.push(format!(
+                "fault {i} ({}{}{dir}, at {} s): never acted: {}",
+                f.kind.name(),
+                msg.map(|m| format!(" of {m}")).unwrap_or_default(),
+                f.at_s,
+                match msg {
+                    Some(m) => format!(
+                        "no frame of {m} passed{dir} in its window (does a node of this scenario send {m}, that way, before the run ends at {end_s:.3} s?)"
+                    ),
+                    None => format!("its window lies beyond the run's end at {end_s:.3} s"),
+                }
             ));
         }
     }
