@@ -682,3 +682,28 @@ fn a_fault_scenario_that_never_acts_fails_the_run() {
         String::from_utf8_lossy(&ok.stderr)
     );
 }
+
+#[test]
+fn a_counter_jump_of_a_whole_turn_is_refused() {
+    // AUTOSAR profile 1 counts 0..14: a jump of 15 lands on the counter it started from and
+    // changes nothing (a campaign drew such jumps on narrow vendor counters and reported the
+    // "undetected" fault as a disagreement). Refused at load, naming the key and the modulus.
+    let d = tmpdir("jump");
+    let f = d.join("jump15.toml");
+    std::fs::write(
+        &f,
+        "[[fault]]\nkind = \"counter_jump\"\nmessage = \"ECU_TorqueReq\"\ndirection = \"a_to_b\"\nat_s = 0.1\njump = 15\n",
+    )
+    .unwrap();
+    fails_with_2(
+        &[
+            "sim",
+            "config/engine-start.toml",
+            "--set",
+            "bus.e2e.ECU_TorqueReq={scheme=\"autosar-p1\", counter=\"Counter\", checksum=\"CRC\", data_id=4352}",
+            "--faults",
+            f.to_str().unwrap(),
+        ],
+        &["jump15.toml", "key 'jump'", "modulo 15", "changes nothing"],
+    );
+}

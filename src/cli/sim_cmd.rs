@@ -156,7 +156,7 @@ fn run_sim(
                 // As `campaign`: a rejection no fault explains, a frame a fault guaranteed
                 // to be rejected accepted, a fault undetected for no accepted reason.
                 anyhow::bail!(
-                    "the fault account has {} problems (above; {}/faults-account.json)",
+                    "the fault account has {} problem(s) (above; {}/faults-account.json)",
                     acc.problems().len(),
                     dir.display()
                 );

@@ -143,7 +143,9 @@ pub fn random_scenario(seed: u64, db: &Database, t: &Targets, max_faults: usize)
                 }
             }
             "counter_jump" => {
-                f.insert("jump".into(), Value::Integer(d.int(1, 15)));
+                // Short of a whole turn of the message's counter (a 3-bit one counts to 8).
+                let top = m.map_or(15, |m| (i64::from(e2e::counter_modulus(m)) - 1).min(15));
+                f.insert("jump".into(), Value::Integer(d.int(1, top.max(1))));
             }
             "override" | "stuck" => {
                 let Some(m) = m else { continue };

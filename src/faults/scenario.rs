@@ -603,9 +603,21 @@ fn fault(
         }
         "counter_jump" => {
             need(&cx, "kind", true, false)?;
-            Kind::CounterJump {
-                jump: integer(&cx, t, "jump", 1, 15)?.unwrap_or(5) as u8,
+            let jump = integer(&cx, t, "jump", 1, 15)?.unwrap_or(5) as u8;
+            // A whole turn of the counter lands where it was: nothing would change.
+            let (_, m) = message.expect("E2E kinds have a message");
+            let modulus = e2e::counter_modulus(m);
+            if u16::from(jump) % modulus == 0 {
+                return Err(cx.err(
+                    "jump",
+                    format!(
+                        "a jump of {jump} is a whole turn of {}'s counter (it counts modulo {modulus}): it changes nothing; give 1 to {}",
+                        m.name,
+                        (modulus - 1).min(15)
+                    ),
+                ));
             }
+            Kind::CounterJump { jump }
         }
         "delay" => {
             required("delay_s")?;
