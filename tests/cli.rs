@@ -707,3 +707,29 @@ fn a_counter_jump_of_a_whole_turn_is_refused() {
         &["jump15.toml", "key 'jump'", "modulo 15", "changes nothing"],
     );
 }
+
+#[test]
+fn a_tuning_short_of_its_required_margin_is_warned_of() {
+    // The vendor's 10 ms loop: the fit to the loop finds 0.019 of margin at best (gain factor
+    // 0.158 on its grid); asked for 0.05 it used to say nothing, and arming on the bench then
+    // refused the tuning. At the shipped 0.01 nothing is said.
+    let d = tmpdir("margin");
+    let warned = |set: &[&str], out: &str| -> bool {
+        let o = bin()
+            .args(["sim", "config/vendor-inverter.toml", "--out"])
+            .arg(d.join(out))
+            .args(set)
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let s = std::fs::read_to_string(d.join(out).join("summary.json")).unwrap();
+        s.contains("below ecu.min_stability_margin")
+    };
+    assert!(warned(&["--set", "ecu.min_stability_margin=0.05"], "m05"));
+    assert!(!warned(&[], "m-default"));
+}

@@ -839,6 +839,22 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
             ));
         }
     }
+    // Stable, but short of the margin the ECU is to have (the fit to the loop found no gain on
+    // its grid with it): arming would refuse it on a bench (`tuning-stable`).
+    if tuning.discrete_stable && tuning.stability_margin < s.ecu.min_stability_margin - 1e-9 {
+        warnings.push(format!(
+            "{} tuning's stability margin at the loop is {:.4}, below ecu.min_stability_margin = {} (gain factor {:.3}{}): arming refuses it on a bench",
+            tuning.kind.as_str(),
+            tuning.stability_margin,
+            s.ecu.min_stability_margin,
+            tuning.gain_factor,
+            if tuning.notch_rad_s.is_some() {
+                ", the smallest root the fit to the loop found"
+            } else {
+                ""
+            }
+        ));
+    }
     if !tuning.discrete_stable {
         warnings.push(format!(
             "{} tuning is unstable at ecu.cycle_s = {} s with loop delay {} s: largest closed-loop root |z| = {:.3}",
