@@ -319,6 +319,21 @@ fn hostile_dbc_files_exit_2_with_file_and_line() {
             "do not fit",
         ),
         (
+            "attribute_typo.dbc",
+            // A cycle time for an ID that is not there: the message's own would be lost.
+            good.replace(
+                "BA_ \"GenMsgCycleTime\" BO_ 272 1;",
+                "BA_ \"GenMsgCycleTime\" BO_ 273 1;",
+            )
+            .into_bytes(),
+            "GenMsgCycleTime for message ID 273: there is no such message",
+        ),
+        (
+            "value_table_typo.dbc",
+            format!("{good}\nVAL_ 272 InvStat 0 \"Init\" 1 \"Off\" ;\n").into_bytes(),
+            "signal InvStat of message ID 272: there is no such signal",
+        ),
+        (
             "absurd.dbc",
             good.replace(
                 "BO_ 256 ECU_TorqueReq: 4 ECU",
@@ -413,6 +428,38 @@ fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
     fails_with_2(
         &["sim", cfg, "--set", "bus.roles.bsg_speed=absent"],
         &["bsg_speed", "cannot run without"],
+    );
+}
+
+#[test]
+fn a_message_of_no_can_fd_length_is_warned_of_and_refused_for_a_role() {
+    // INV_Status at 9 bytes: cantools loads it (so `dbc check` does, with a warning), but no
+    // controller sends 9 bytes: CAN FD pads it to 12 and the ECU would reject every status
+    // frame for its length. A role on it is refused at load.
+    let d = tmpdir("fdlen");
+    let dbc = d.join("nine.dbc");
+    let text = std::fs::read_to_string("dbc/bsg_p0.dbc").unwrap();
+    let nine = text.replace("BO_ 272 INV_Status: 8 INV", "BO_ 272 INV_Status: 9 INV");
+    assert_ne!(nine, text);
+    std::fs::write(&dbc, nine).unwrap();
+    let out = bin()
+        .args(["dbc", "check", dbc.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("INV_Status: 9 bytes is no CAN FD length"),
+        "{err}"
+    );
+    fails_with_2(
+        &[
+            "sim",
+            "config/engine-start.toml",
+            "--set",
+            &format!("bus.dbc={}", dbc.display()),
+        ],
+        &["INV_Status is 9 bytes, no CAN FD length"],
     );
 }
 

@@ -115,6 +115,12 @@ pub fn check(files: &[PathBuf], as_json: bool) -> anyhow::Result<()> {
         // Valid DBC, but values the range admits cannot be sent: said, not refused (the
         // roles' check refuses it where a role needs those values).
         for m in &db.messages {
+            if !m.size_on_the_wire_ok() {
+                eprintln!(
+                    "{}: warning: {}: {} bytes is no CAN FD length (0-8, 12, 16, 20, 24, 32, 48, 64): a controller pads it, and a receiver sees another length (a role on it is refused)",
+                    f.display(), m.name, m.size
+                );
+            }
             for sd in &m.signals {
                 if let Some((lo, hi)) = sd.range_beyond_bits() {
                     eprintln!(

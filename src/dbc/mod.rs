@@ -256,6 +256,14 @@ pub struct MessageDef {
 }
 
 impl MessageDef {
+    /// Whether a frame of this size can travel as declared: classic CAN up to 8 bytes, CAN FD
+    /// only at its lengths (12, 16, 20, 24, 32, 48, 64). A DBC may declare another (cantools
+    /// loads it), but a controller pads it to the next FD length, and the receiver then sees a
+    /// length the DBC does not declare.
+    pub fn size_on_the_wire_ok(&self) -> bool {
+        self.size <= 8 || [12, 16, 20, 24, 32, 48, 64].contains(&self.size)
+    }
+
     /// Index of a signal by name.
     pub fn signal_index(&self, name: &str) -> Option<usize> {
         self.signals.iter().position(|s| s.name == name)
@@ -810,6 +818,70 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             source: 0,
             ignored_cycle_s,
         });
+    }
+    // An attribute or value table for a message or signal the file does not have: a typo in an
+    // ID or a name, and the cycle, timeout or E2E role it carries would be silently lost.
+    // Sets, not scans: loading stays linear in the file (tests/dbc.rs holds it to that).
+    let ids: std::collections::HashSet<u32> = dbc.messages.iter().map(|m| m.id.raw()).collect();
+    let sigs: std::collections::HashSet<(u32, &str)> = dbc
+        .messages
+        .iter()
+        .flat_map(|m| m.signals.iter().map(move |s| (m.id.raw(), s.name.as_str())))
+        .collect();
+    let has_msg = |id: &can_dbc::MessageId| ids.contains(&id.raw());
+    let has_sig = |id: &can_dbc::MessageId, sig: &str| sigs.contains(&(id.raw(), sig));
+    let line_of = |needle: &str| {
+        text.lines()
+            .position(|l| {
+                l.split_whitespace()
+                    .collect::<Vec<_>>()
+                    .join(" ")
+                    .starts_with(needle)
+            })
+            .map_or(0, |i| i + 1)
+    };
+    for a in &dbc.attribute_values_message {
+        if !has_msg(&a.message_id) {
+            let raw = a.message_id.raw();
+            let line = lines
+                .message_attributes
+                .get(&(a.name.clone(), u64::from(raw)))
+                .copied()
+                .unwrap_or_else(|| line_of(&format!("BA_ \"{}\" BO_ {raw}", a.name)));
+            return Err(invalid(
+                line,
+                format!(
+                    "attribute {} for message ID {raw}: there is no such message",
+                    a.name
+                ),
+            ));
+        }
+    }
+    for a in &dbc.attribute_values_signal {
+        if !has_sig(&a.message_id, &a.signal_name) {
+            let raw = a.message_id.raw();
+            return Err(invalid(
+                line_of(&format!("BA_ \"{}\" SG_ {raw} {}", a.name, a.signal_name)),
+                format!(
+                    "attribute {} for signal {} of message ID {raw}: there is no such signal",
+                    a.name, a.signal_name
+                ),
+            ));
+        }
+    }
+    for v in &dbc.value_descriptions {
+        if let can_dbc::ValueDescription::Signal {
+            message_id, name, ..
+        } = v
+        {
+            if !has_sig(message_id, name) {
+                let raw = message_id.raw();
+                return Err(invalid(
+                    line_of(&format!("VAL_ {raw} {name}")),
+                    format!("value table for signal {name} of message ID {raw}: there is no such signal"),
+                ));
+            }
+        }
     }
     // A file without messages is a valid DBC (nodes, comments, value tables); what a run needs
     // from it is checked when its roles are resolved.

@@ -848,6 +848,15 @@ impl Resolved {
                     ),
                 ));
             }
+            if !m.size_on_the_wire_ok() {
+                return Err(err(
+                    dotted,
+                    format!(
+                        "message {} is {} bytes, no CAN FD length (0-8, 12, 16, 20, 24, 32, 48, 64): a controller would send it padded, and the receiver reject it for its length",
+                        m.name, m.size
+                    ),
+                ));
+            }
             let sd = &m.signals[sig];
             if sd.e2e != E2eRole::None {
                 return Err(err(
