@@ -780,3 +780,58 @@ fn a_tuning_short_of_its_required_margin_is_warned_of() {
     assert!(warned(&["--set", "ecu.min_stability_margin=0.05"], "m05"));
     assert!(!warned(&[], "m-default"));
 }
+
+#[test]
+fn small_input_errors_say_what_and_where() {
+    // Found by a new user: each exits 2 and names the file that is wrong.
+    let d = tmpdir("small");
+    let inc = d.join("includes-a-missing-file.toml");
+    std::fs::write(&inc, "include = \"not-there.toml\"\n").unwrap();
+    fails_with_2(
+        &["sim", inc.to_str().unwrap()],
+        &[
+            "includes-a-missing-file.toml: key `include`",
+            "not-there.toml: cannot read",
+        ],
+    );
+    let missing = d.join("no-faults.toml");
+    let out = bin()
+        .args([
+            "sim",
+            "config/engine-start.toml",
+            "--faults",
+            missing.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("no-faults.toml: cannot read") && !err.contains("key '-'"),
+        "{err}"
+    );
+    fails_with_2(
+        &[
+            "campaign",
+            "config/engine-start.toml",
+            "--max-faults",
+            "0",
+            "--count",
+            "3",
+        ],
+        &["--max-faults: at least 1"],
+    );
+    fails_with_2(
+        &[
+            "dbc",
+            "decode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "config/engine-start.toml",
+        ],
+        &[
+            "config/engine-start.toml is a file, not a frame",
+            "on stdin",
+        ],
+    );
+}

@@ -48,6 +48,12 @@ pub struct CampaignArgs {
 
 /// `bsg-hil campaign`.
 pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
+    if a.max_faults == 0 {
+        return Err(UsageError(
+            "--max-faults: at least 1 (each scenario draws 1 to this many faults)".into(),
+        )
+        .into());
+    }
     let s = Scenario::load(&a.scenario, &a.set)?;
     if s.bus.link != bsg_hil::config::LinkKind::Dbc {
         return Err(UsageError(format!(

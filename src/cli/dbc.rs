@@ -319,6 +319,16 @@ const BAD_LINES_SHOWN: usize = 20;
 /// `dbc decode`: frames from arguments, else candump lines from stdin, to JSON lines. A line that
 /// is not a frame is reported (the first [`BAD_LINES_SHOWN`]) and counted; `strict` stops at it.
 pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<()> {
+    // A log's name where frames go: it would be one line that is not a frame, skipped.
+    if let Some(f) = frames
+        .iter()
+        .find(|f| !f.contains('#') && Path::new(f).is_file())
+    {
+        return Err(UsageError(format!(
+            "{f} is a file, not a frame: pipe a candump log on stdin (bsg-hil dbc decode --dbc DBC < {f})"
+        ))
+        .into());
+    }
     let db = db.clone();
     let mut out = std::io::stdout().lock();
     let (mut bad, mut decoded) = (0usize, 0usize);

@@ -354,7 +354,14 @@ pub fn load_table(path: &Path, depth: usize) -> Result<toml::Table, ConfigError>
     let mut base = toml::Table::new();
     for inc in list {
         let inc_path = path.parent().unwrap_or(Path::new(".")).join(inc);
-        merge(&mut base, load_table(&inc_path, depth + 1)?);
+        let included = load_table(&inc_path, depth + 1).map_err(|e| match e {
+            // The file this one names is not there: said by the file that names it.
+            ConfigError::Io { file, err } if file == inc_path => {
+                key_err(format!("{}: cannot read: {err}", file.display()))
+            }
+            e => e,
+        })?;
+        merge(&mut base, included);
     }
     merge(&mut base, table);
     Ok(base)

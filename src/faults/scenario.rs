@@ -16,13 +16,13 @@ use crate::dbc::{e2e, Database, MessageDef};
 
 /// A fault scenario that cannot be used: the file, the fault and the key, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{file}: {place}key '{key}': {message}")]
+#[error("{file}: {place}{}{message}", if key.is_empty() { String::new() } else { format!("key '{key}': ") })]
 pub struct ScenarioError {
     /// The file.
     pub file: String,
     /// "fault 3 (corrupt): " or "" for the file's top level.
     pub place: String,
-    /// The key.
+    /// The key ("" for the file as a whole: it cannot be read).
     pub key: String,
     /// Why.
     pub message: String,
@@ -425,7 +425,8 @@ impl FaultScenario {
         let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
             file: file.clone(),
             place: String::new(),
-            key: "-".into(),
+            // No key: the file itself.
+            key: String::new(),
             message: format!("cannot read: {e}"),
         })?;
         Self::parse(path, &text, db)

@@ -125,7 +125,12 @@ fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, SweepError> {
             let params = spec.grid.point(index);
             let mut set = spec.base_set.clone();
             set.extend(set_list(&params));
-            let shown = set_list(&params).join(" ");
+            // Every parameter, the faults file too (set_list leaves it out: it is no --set).
+            let shown = params
+                .iter()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect::<Vec<_>>()
+                .join(" ");
             let scenario = Scenario::load(&spec.scenario, &set).map_err(|err| SweepError::Config {
                 index,
                 set: shown.clone(),
