@@ -364,4 +364,13 @@ fn a_safe_state_under_a_rate_limit_sends_zero_torque_at_once() {
         "{on_large} frames on above 20 N m, {off} off"
     );
     assert!(cut >= 1, "no frame with the torque cut from on: {cut}");
+    // And the run says it (a safe state without a fault scenario is a mismatch to look into).
+    assert!(
+        r.summary
+            .warnings
+            .iter()
+            .any(|w| w.contains("safe state 1 time(s)") && w.contains("feedback-lost")),
+        "{:?}",
+        r.summary.warnings
+    );
 }

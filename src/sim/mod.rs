@@ -739,6 +739,20 @@ pub fn run_logged(
         ));
     }
     if let Some(b) = &bus {
+        // Expected under a fault scenario, a sign of a mismatch (a loop's cycle, a DBC's
+        // timeout, a plausibility limit) without one: said either way.
+        if b.ecu.safe_entries > 0 {
+            summary.warnings.push(format!(
+                "the ECU entered its safe state {} time(s) (last reason: {}{})",
+                b.ecu.safe_entries,
+                b.ecu.safe_reason.map_or("?", |r| r.name()),
+                b.ecu
+                    .first_implausible
+                    .as_ref()
+                    .map(|i| format!("; first implausible speed report: {i:?}"))
+                    .unwrap_or_default()
+            ));
+        }
         for (node, tx) in [("plant", &b.plant.stats.tx), ("ECU", &b.ecu.stats.tx)] {
             let lost = tx.send_errors + tx.send_queue_full;
             if lost > 0 {
