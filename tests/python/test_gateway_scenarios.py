@@ -109,6 +109,23 @@ def test_the_shipped_fault_scenarios_load(root):
         gateway.load_scenario(f, db)
 
 
+def test_an_e2e_fault_on_a_counter_the_gateway_cannot_rewrite_is_refused(root, tmp_path):
+    # The gateway rewrites the bench's 4-bit counter; on a 3-bit one its counter_jump would
+    # write values the counter cannot hold. Refused at load, naming the counter; the bench's
+    # own DBC loads as before.
+    text = (root / DBC).read_text().replace("SG_ Counter : 8|4@1+ (1,0) [0|15] \"\" INV",
+                                            "SG_ Counter : 8|3@1+ (1,0) [0|7] \"\" INV")
+    assert "8|3@1+" in text
+    dbc = tmp_path / "narrow.dbc"
+    dbc.write_text(text)
+    narrow = cantools.database.load_file(dbc)
+    f = tmp_path / "jump.toml"
+    f.write_text('[[fault]]\nkind = "counter_jump"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\njump = 3\n')
+    with pytest.raises(gateway.ScenarioError, match="Counter is not the bench's 4-bit counter"):
+        gateway.load_scenario(f, narrow)
+    gateway.load_scenario(f, cantools.database.load_file(root / DBC))
+
+
 class Peer:
     """Both sides of a gateway on python-can's virtual bus: frames sent on one, read on the other."""
 
