@@ -835,3 +835,32 @@ fn small_input_errors_say_what_and_where() {
         ],
     );
 }
+
+#[test]
+fn an_autosar_profile_2_counter_is_4_bits() {
+    // Profile 2 counts 0..15 with one data ID each; an 8-bit counter was accepted and ran past
+    // the list. Refused at load, as profile 1's.
+    let d = tmpdir("p2");
+    let dbc = d.join("p2-wide.dbc");
+    let text = std::fs::read_to_string("tests/dbc/e2e_schemes.dbc").unwrap();
+    let (head, tail) = text.split_at(text.find("BO_ 2565867520 P2:").unwrap());
+    let wide = format!(
+        "{head}{}",
+        tail.replacen(
+            "SG_ Cnt : 8|4@1+ (1,0) [0|15]",
+            "SG_ Cnt : 8|8@1+ (1,0) [0|255]",
+            1
+        )
+    );
+    assert_ne!(wide, text);
+    std::fs::write(&dbc, wide).unwrap();
+    fails_with_2(
+        &[
+            "config",
+            "tests/dbc/e2e_schemes.toml",
+            "--set",
+            &format!("bus.dbc={}", dbc.display()),
+        ],
+        &["bus.e2e.P2.counter", "profile 2's counter is 4 bits"],
+    );
+}

@@ -1094,6 +1094,14 @@ impl Database {
                 if c.scheme == Scheme::AutosarP1 && m.signals[i].size != 4 {
                     return Err((key("counter"), "profile 1's counter is 4 bits".into()));
                 }
+                // Profile 2 counts 0..15, one data ID per value: a wider counter would run past
+                // its list.
+                if c.scheme == Scheme::AutosarP2 && m.signals[i].size != 4 {
+                    return Err((
+                        key("counter"),
+                        "profile 2's counter is 4 bits (0..15, one data_id_list entry each)".into(),
+                    ));
+                }
             }
             if let Some(i) = crc {
                 checksum_shape(&m.signals[i]).map_err(|w| (key("checksum"), w))?;
