@@ -5,7 +5,8 @@
 //! each of which reports errors naming the file and the dotted key:
 //! 1. parse the file as TOML (syntax errors carry line and column);
 //! 2. resolve `include = "other.toml"` or a list of files (relative to the including file;
-//!    merged in order, the including file's keys win, tables merge key by key);
+//!    merged in order, the including file's keys win, tables merge key by key except a role's
+//!    binding and a message's E2E or SecOC table, replaced whole);
 //! 3. apply `--set key=value` overrides (`value` is read as a TOML literal, else as a string);
 //! 4. deserialize into typed structs (unknown keys and wrong types are errors) and validate
 //!    ranges (no negative inertia, substep fast enough, ...).
@@ -398,9 +399,27 @@ fn resolve_paths(table: &mut toml::Table, file: &Path) {
 
 /// Merges `top` into `base`, key by key; tables merge recursively, other values replace.
 fn merge(base: &mut toml::Table, top: toml::Table) {
+    merge_at(base, top, 0, false);
+}
+
+/// Merges `top` into `base` key by key, except the tables that are one thing each: a role's
+/// binding (`bus.roles.<role>`), a message's E2E (`bus.e2e.<message>`) and authentication
+/// (`bus.secoc.<message>`), which a later file replaces whole. Merged, a vendor file rebinding
+/// `inverter_state` would keep the included file's codes beside its own, and an E2E table
+/// switched to another scheme would keep the old scheme's keys. (`depth` and `in_bus_map`
+/// track where `top` sits: depth 2 under `bus.roles`, `bus.e2e` or `bus.secoc`.)
+fn merge_at(base: &mut toml::Table, top: toml::Table, depth: usize, in_bus_map: bool) {
     for (k, v) in top {
+        let whole = depth == 2 && in_bus_map;
         match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => merge(b, t),
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) if !whole => {
+                let map = match depth {
+                    0 => k == "bus",
+                    1 => in_bus_map && matches!(k.as_str(), "roles" | "e2e" | "secoc"),
+                    _ => false,
+                };
+                merge_at(b, t, depth + 1, map);
+            }
             (_, v) => {
                 base.insert(k, v);
             }
@@ -446,6 +465,58 @@ pub fn apply_override(table: &mut toml::Table, ov: &str) -> Result<(), ConfigErr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_later_file_replaces_a_binding_or_an_e2e_table_whole_and_merges_the_rest() {
+        let t = |s: &str| s.parse::<toml::Table>().unwrap();
+        let mut base = t(r#"
+            [ecu]
+            cycle_s = 0.001
+            tuning = "stiff"
+            [bus.roles.inverter_state]
+            signal = "A.State"
+            map = { 6 = "ready", 8 = "torque-control", 14 = "fault" }
+            [bus.e2e.A]
+            scheme = "xor"
+            counter = "Cnt"
+            checksum = "Chks"
+            [bus.e2e.B]
+            scheme = "counter"
+            counter = "Cnt"
+            [bus.monitor]
+            sync_frames = 3
+        "#);
+        merge(
+            &mut base,
+            t(r#"
+            [ecu]
+            cycle_s = 0.01
+            [bus.roles.inverter_state]
+            signal = "B.State"
+            map = { 0 = "init", 3 = "ready" }
+            [bus.e2e.A]
+            scheme = "none"
+            [bus.monitor]
+            max_delta_counter = 2
+        "#),
+        );
+        // Key by key: ecu and bus.monitor keep what the later file does not set.
+        assert_eq!(base["ecu"]["tuning"].as_str(), Some("stiff"));
+        assert_eq!(base["ecu"]["cycle_s"].as_float(), Some(0.01));
+        assert_eq!(base["bus"]["monitor"]["sync_frames"].as_integer(), Some(3));
+        assert_eq!(
+            base["bus"]["monitor"]["max_delta_counter"].as_integer(),
+            Some(2)
+        );
+        // Whole: the binding's old codes and the old scheme's keys are gone.
+        let map = base["bus"]["roles"]["inverter_state"]["map"]
+            .as_table()
+            .unwrap();
+        assert_eq!(map.keys().collect::<Vec<_>>(), ["0", "3"]);
+        assert_eq!(base["bus"]["e2e"]["A"].as_table().unwrap().len(), 1);
+        // A table the later file does not name stays.
+        assert_eq!(base["bus"]["e2e"]["B"]["scheme"].as_str(), Some("counter"));
+    }
 
     #[test]
     fn override_parses_literals_and_bare_strings() {
