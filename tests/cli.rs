@@ -751,7 +751,7 @@ fn a_counter_jump_of_a_whole_turn_is_refused() {
             "--faults",
             f.to_str().unwrap(),
         ],
-        &["jump15.toml", "key 'jump'", "modulo 15", "changes nothing"],
+        &["jump15.toml", "key 'jump'", "modulo 15", "give 1 to 14"],
     );
 }
 

@@ -362,11 +362,25 @@ fn a_fast_narrow_chirp_is_fitted_from_the_design_when_its_band_edge_misleads_the
     // 52 000 N/m, a chirp of 2 N m over 5-35 Hz in 12 s. Its response's highest peak above the
     // notch is the chirp's leakage at 35 Hz, not the belt mode (22.4 Hz), so the start read
     // from it was far off and every fit from it ran the crank's inertia to infinity. The fit
-    // also starts from the plant the ECU assumes; with that assumption 24 % under and 19 % over
-    // the true belt it lands on the truth: Ω0 within 1 %, and Ω02 within 4 % (a chirp of
-    // 14 oct/min, between the measured +1.6 % at 13 and +3.5 % at 20 oct/min), and the fast
-    // sweep is warned of.
-    for assumed in [36000.0, 61776.0] {
+    // also starts from the plant the ECU assumes. With the assumed belt stiffness 24 % under or
+    // 19 % over the truth it lands on the truth: Ω0 within 1 %, Ω02 within 4 % (a chirp of
+    // 14 oct/min, between the measured +1.6 % at 13 and +3.5 % at 20 oct/min). With the
+    // assumption off everywhere (belt, damping, both inertias 20 %) the fit of so fast a sweep
+    // depends on its start (measured: Ω02 +8 %, or Ω0 +6 %, bounds far tighter than that): it
+    // ends with an answer, finite and within 10 %, and the fast sweep is warned of either way.
+    let truth_plant = scenario(&["belt.stiffness_n_m=52000".to_string()]);
+    let (j_ice, j_bsg) = (
+        truth_plant.engine.inertia_kg_m2,
+        truth_plant.bsg.inertia_kg_m2,
+    );
+    // (assumed stiffness, the other assumptions' factor, tolerance on Ω0, on Ω02)
+    let cases = [
+        (36000.0, None, 0.01, 0.04),
+        (61776.0, None, 0.01, 0.04),
+        (36000.0, Some(1.2), 0.10, 0.10),
+        (61776.0, Some(0.8), 0.10, 0.10),
+    ];
+    for (assumed, off, tol0, tol02) in cases {
         let set: Vec<String> = [
             "ecu.identify.signal=chirp",
             "belt.stiffness_n_m=52000",
@@ -379,15 +393,26 @@ fn a_fast_narrow_chirp_is_fitted_from_the_design_when_its_band_edge_misleads_the
         .iter()
         .map(|s| s.to_string())
         .chain([format!("ecu.assumed.belt_stiffness_n_m={assumed}")])
+        .chain(off.into_iter().flat_map(|f| {
+            [
+                format!("ecu.assumed.belt_damping_n_s_m={}", D_L * f),
+                format!("ecu.assumed.engine_inertia_kg_m2={}", j_ice * f),
+                format!("ecu.assumed.bsg_inertia_kg_m2={}", j_bsg / f),
+            ]
+        }))
         .collect();
         let (s, id) = identify(&set);
         let (o0, o02) = truth(&s);
         let what = format!(
-            "assumed {assumed}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
+            "assumed {assumed}, off {off:?}: Ω0 {} vs {o0}, Ω02 {} vs {o02}",
             id.omega0_rad_s, id.omega02_rad_s
         );
-        assert!(rel(id.omega0_rad_s, o0) < 0.01, "{what}");
-        assert!(rel(id.omega02_rad_s, o02) < 0.04, "{what}");
+        assert!(
+            id.omega0_rad_s.is_finite() && id.omega02_rad_s.is_finite(),
+            "{what}"
+        );
+        assert!(rel(id.omega0_rad_s, o0) < tol0, "{what}");
+        assert!(rel(id.omega02_rad_s, o02) < tol02, "{what}");
         assert!(
             id.warnings.iter().any(|w| w.contains("oct/min")),
             "{what}: {:?}",

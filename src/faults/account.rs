@@ -379,11 +379,19 @@ pub fn account(
                 f.kind.name(),
                 msg.map(|m| format!(" of {m}")).unwrap_or_default(),
                 f.at_s,
-                match msg {
-                    Some(m) => format!(
+                match (&f.kind, msg) {
+                    // Kinds that make their own frames act unless their window is past the end.
+                    (
+                        Kind::Inject { .. } | Kind::Replay { .. } | Kind::Flood { .. } | Kind::Random { .. },
+                        _,
+                    )
+                    | (_, None) => format!(
+                        "its window, from {} s, is not within the run (it ends at {end_s:.3} s)",
+                        f.at_s
+                    ),
+                    (_, Some(m)) => format!(
                         "no frame of {m} passed{dir} in its window (does a node of this scenario send {m}, that way, before the run ends at {end_s:.3} s?)"
                     ),
-                    None => format!("its window lies beyond the run's end at {end_s:.3} s"),
                 }
             ));
         }

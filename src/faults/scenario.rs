@@ -608,11 +608,11 @@ fn fault(
             // A whole turn of the counter lands where it was: nothing would change.
             let (_, m) = message.expect("E2E kinds have a message");
             let modulus = e2e::counter_modulus(m);
-            if u16::from(jump) % modulus == 0 {
+            if u16::from(jump) >= modulus {
                 return Err(cx.err(
                     "jump",
                     format!(
-                        "a jump of {jump} is a whole turn of {}'s counter (it counts modulo {modulus}): it changes nothing; give 1 to {}",
+                        "a jump of {jump} is a turn or more of {}'s counter (it counts modulo {modulus}): give 1 to {} (a whole turn changes nothing, more is a shorter jump)",
                         m.name,
                         (modulus - 1).min(15)
                     ),

@@ -144,7 +144,7 @@ pub enum FitError {
     RanAway(String),
     /// A fitted mode lies outside the band the response was measured in: the fit extrapolated
     /// it (a drive too stiff or too soft for the band, or no belt mode in it).
-    #[error("the fitted {name} is at {f_hz:.2} Hz, outside the measured band {lo_hz:.2}-{hi_hz:.2} Hz: it was not measured, only extrapolated; move ecu.identify's band (f_min_hz, f_max_hz) to hold both the notch Ω02 and the peak Ω0")]
+    #[error("the fitted {name} is at {f_hz:.2} Hz, more than 10 % outside the measured band {lo_hz:.2}-{hi_hz:.2} Hz: it was not measured, only extrapolated; move ecu.identify's band (f_min_hz, f_max_hz) to hold both the notch Ω02 and the peak Ω0")]
     OutOfBand {
         /// Which mode.
         name: &'static str,
@@ -320,6 +320,8 @@ pub fn fit(frf: &Frf, k: &Known, g: &Guess, min_coherence: f64) -> Result<Fit, F
     // kept.
     let mut best: Option<([f64; NP], f64, usize)> = None;
     let mut ran_away = None;
+    let mut out_of_band = None;
+    let (lo_hz, hi_hz) = (frf.f_hz[bins[0].0], frf.f_hz[bins[bins.len() - 1].0]);
     for start in &starts {
         let p_start = params(start, k.ratio);
         let bounds = Bounds::around(&p_start, g.j_total_crank_kg_m2);
@@ -331,14 +333,21 @@ pub fn fit(frf: &Frf, k: &Known, g: &Guess, min_coherence: f64) -> Result<Fit, F
                 ran_away.get_or_insert(why);
                 continue;
             }
+            // A candidate whose modes lie outside the band is no measurement of them: another
+            // start may have found them in it.
+            if let Some(e) = out_of_band_mode(&p, lo_hz, hi_hz) {
+                out_of_band.get_or_insert(e);
+                continue;
+            }
             if cost.is_finite() && best.as_ref().is_none_or(|b| cost < b.1) {
                 best = Some((p, cost, it));
             }
         }
     }
-    let (p, cost, iterations) = match best {
-        Some(b) => b,
-        None => {
+    let (p, cost, iterations) = match (best, out_of_band) {
+        (Some(b), _) => b,
+        (None, Some(e)) => return Err(e),
+        (None, None) => {
             return Err(FitError::RanAway(
                 ran_away.unwrap_or_else(|| "no start gave a finite residual".into()),
             ))
@@ -374,18 +383,6 @@ pub fn fit(frf: &Frf, k: &Known, g: &Guess, min_coherence: f64) -> Result<Fit, F
     };
     let o02 = |p: &[f64; NP]| (p[2].exp() / p[1].exp()).sqrt();
     let o01 = |p: &[f64; NP]| (p[2].exp() / p[0].exp()).sqrt();
-    let (lo_hz, hi_hz) = (frf.f_hz[bins[0].0], frf.f_hz[bins[bins.len() - 1].0]);
-    for (name, omega) in [("Ω02", o02(&p)), ("Ω0", o0(&p))] {
-        let f_hz = omega / (2.0 * std::f64::consts::PI);
-        if !(lo_hz..=hi_hz).contains(&f_hz) {
-            return Err(FitError::OutOfBand {
-                name,
-                f_hz,
-                lo_hz,
-                hi_hz,
-            });
-        }
-    }
     let model = unpack(&p, k.ratio);
     let (j1, j2) = (p[0].exp(), p[1].exp());
     Ok(Fit {
@@ -414,6 +411,30 @@ fn jacobian(p: &[f64; NP], frf: &Frf, bins: &[(usize, f64)], k: &Known) -> DMatr
         j.set_column(i, &((r1 - &r0) / h));
     }
     j
+}
+
+/// How far (relative) outside the measured band a fitted mode may lie: its flank in the band
+/// still fixes it (the response climbs towards it), as it does a belt somewhat stiffer than a
+/// vendor's band was chosen for.
+pub const BAND_MARGIN: f64 = 0.10;
+
+/// The first of Ω02 and Ω0 of parameters `p` outside `lo_hz..hi_hz` widened by [`BAND_MARGIN`].
+fn out_of_band_mode(p: &[f64; NP], lo_hz: f64, hi_hz: f64) -> Option<FitError> {
+    let (j1, j2, kt) = (p[0].exp(), p[1].exp(), p[2].exp());
+    let o02 = (kt / j2).sqrt();
+    let o0 = (kt * (j1 + j2) / (j1 * j2)).sqrt();
+    [("Ω02", o02), ("Ω0", o0)]
+        .into_iter()
+        .find_map(|(name, omega)| {
+            let f_hz = omega / (2.0 * std::f64::consts::PI);
+            let inside = f_hz >= lo_hz / (1.0 + BAND_MARGIN) && f_hz <= hi_hz * (1.0 + BAND_MARGIN);
+            (!inside).then_some(FitError::OutOfBand {
+                name,
+                f_hz,
+                lo_hz,
+                hi_hz,
+            })
+        })
 }
 
 /// The box the fit keeps its inertias, stiffness and damping in (their logarithms, p[0..4]).
@@ -459,8 +480,10 @@ impl Bounds {
         let m = unpack(p, ratio);
         let value = [m.j_bsg_kg_m2, m.j_ice_kg_m2, m.k_t_nm_rad, m.d_t_nms_rad];
         let unit = ["kg m²", "kg m²", "N m/rad", "N m s/rad"];
+        // The damping may settle low where the data barely fix it: only its upper bound is a
+        // run-away; the inertias and the stiffness either way.
         (0..4)
-            .find(|&i| p[i] <= self.lo[i] + 1e-9 || p[i] >= self.hi[i] - 1e-9)
+            .find(|&i| (i < 3 && p[i] <= self.lo[i] + 1e-9) || p[i] >= self.hi[i] - 1e-9)
             .map(|i| format!("{} went to {:.4e} {}", NAMES[i], value[i], unit[i]))
     }
 }

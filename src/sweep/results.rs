@@ -236,7 +236,10 @@ pub fn merge(dirs: &[PathBuf], partial: bool) -> Result<Results, MergeError> {
                 Some("--set")
             } else if r.grid != r0.grid {
                 Some("the grid")
-            } else if r.scenario_fingerprint != r0.scenario_fingerprint {
+            } else if !r.scenario_fingerprint.is_empty()
+                && !r0.scenario_fingerprint.is_empty()
+                && r.scenario_fingerprint != r0.scenario_fingerprint
+            {
                 Some("the scenario's content")
             } else {
                 None

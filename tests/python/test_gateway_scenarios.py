@@ -124,6 +124,11 @@ def test_an_e2e_fault_on_a_counter_the_gateway_cannot_rewrite_is_refused(root, t
     with pytest.raises(gateway.ScenarioError, match="Counter is not the bench's 4-bit counter"):
         gateway.load_scenario(f, narrow)
     gateway.load_scenario(f, cantools.database.load_file(root / DBC))
+    # A valid inject writes the counter too.
+    f.write_text('[[fault]]\nkind = "inject"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nsignals = { TorqueReq = 5 }\n')
+    with pytest.raises(gateway.ScenarioError, match="key 'message'.*from bit 8"):
+        gateway.load_scenario(f, narrow)
+    gateway.load_scenario(f, cantools.database.load_file(root / DBC))
 
 
 class Peer:

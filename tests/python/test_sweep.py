@@ -115,7 +115,7 @@ def test_shards_of_a_scenario_edited_between_them_are_refused(bsg_hil, root, tmp
 def test_two_threads_take_at_most_six_tenths_of_one(bsg_hil, root, tmp_path):
     """The runs' wall time (as sweep-run.json reports it, loading excluded), one and two threads
     alternately (which first alternates too), five times each in one sitting; the median ratio
-    must be at most 0.6. Longer runs (4 s simulated) so the work, not the pool, is measured. The
+    must be at most 0.6. Longer runs (10 s simulated: the offline core is fast enough that 4 s runs left the per-point set-up a third of the time) so the work, not the pool, is measured. The
     machine is shared (a neighbour on one of the two cores makes two threads no faster): up to
     three sittings, every one printed; one at or under 0.6 passes."""
     medians = []
@@ -125,7 +125,7 @@ def test_two_threads_take_at_most_six_tenths_of_one(bsg_hil, root, tmp_path):
             t = {}
             for jobs in ("1", "2") if k % 2 == 0 else ("2", "1"):
                 out = tmp_path / f"j{jobs}-{sitting}-{k}"
-                sweep(bsg_hil, root, out, "--jobs", jobs, "--set", "scenario.duration_s=4")
+                sweep(bsg_hil, root, out, "--jobs", jobs, "--set", "scenario.duration_s=10")
                 t[jobs] = json.loads((out / "sweep-run.json").read_text())["wall_s"]
             ratios.append(t["2"] / t["1"])
             print(f"sitting {sitting}: jobs 1 {t['1']:.3f} s, jobs 2 {t['2']:.3f} s, ratio {t['2'] / t['1']:.2f}")

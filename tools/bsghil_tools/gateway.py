@@ -190,17 +190,19 @@ def load_scenario(path, db):
         if needs_e2e and e2e.e2e_spec(m, db) is None:
             what = "kind" if k in NEEDS_E2E else "e2e"
             raise ScenarioError(f"{where}: key {what!r}: {m.name} has no E2E counter and checksum to work on")
-        if needs_e2e:
-            # The gateway writes the bench's E2E: a 4-bit little-endian counter within one byte
-            # (and CRC-8 SAE J1850). Another counter it would corrupt, not advance: refused
-            # (the offline `bsg-hil sim --faults` works on the scheme as configured).
-            c = m.get_signal_by_name(e2e.e2e_spec(m, db).counter_signal)
+        # The gateway writes the bench's E2E wherever it writes a counter (the E2E kinds, and
+        # every inject on a protected message, a valid one included): a 4-bit little-endian
+        # counter within one byte (and CRC-8 SAE J1850). Another counter it would corrupt, not
+        # advance: refused (the offline `bsg-hil sim --faults` works on the scheme as configured).
+        spec = e2e.e2e_spec(m, db) if m is not None else None
+        if spec is not None and (needs_e2e or k == "inject"):
+            c = m.get_signal_by_name(spec.counter_signal)
             if c.length != 4 or c.byte_order != "little_endian" or c.start % 8 > 4:
-                what = "kind" if k in NEEDS_E2E else "e2e"
+                what = "kind" if k in NEEDS_E2E else "e2e" if needs_e2e else "message"
                 raise ScenarioError(
                     f"{where}: key {what!r}: {m.name}'s counter {c.name} is not the bench's 4-bit counter "
-                    f"within one byte (it is {c.length} bits, {c.byte_order}): this gateway cannot rewrite it; "
-                    "use bsg-hil sim --faults, which works on the configured scheme"
+                    f"within one byte (it is {c.length} bits, {c.byte_order}, from bit {c.start}): this gateway "
+                    "cannot write it; use bsg-hil sim --faults, which works on the configured scheme"
                 )
         if "signal" in f and f["signal"] not in names:
             raise ScenarioError(f"{where}: key 'signal': {m.name} has no signal {f['signal']!r}")
