@@ -648,6 +648,14 @@ fn the_printed_scenario_loads_again_from_anywhere_and_bad_roles_are_refused() {
     // loads again as a scenario. Saved in another directory (the DBC and key paths would
     // otherwise resolve against it), the printed file gives the same printout.
     let d = tmpdir("printed");
+    // The authenticated scenario reads its key (made on first use, as the python tests do).
+    if !std::path::Path::new("target/keys/bench.key").exists() {
+        let k = bin()
+            .args(["keygen", "target/keys/bench.key"])
+            .output()
+            .unwrap();
+        assert!(k.status.success(), "{}", String::from_utf8_lossy(&k.stderr));
+    }
     for cfg in ["config/engine-start.toml", "config/engine-start-secoc.toml"] {
         let out = bin().args(["config", cfg]).output().unwrap();
         assert_eq!(
