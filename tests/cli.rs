@@ -15,6 +15,15 @@ fn tmpdir(name: &str) -> PathBuf {
     d
 }
 
+/// Runs `cmd`, asserts its exit code and that it did not panic; its stderr.
+fn stderr_of(code: i32, cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(code), "{cmd:?}: stderr {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
 fn fails_with_2(args: &[&str], must_contain: &[&str]) {
     let out = bin().args(args).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -442,12 +451,7 @@ fn a_message_of_no_can_fd_length_is_warned_of_and_refused_for_a_role() {
     let nine = text.replace("BO_ 272 INV_Status: 8 INV", "BO_ 272 INV_Status: 9 INV");
     assert_ne!(nine, text);
     std::fs::write(&dbc, nine).unwrap();
-    let out = bin()
-        .args(["dbc", "check", dbc.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(0), "{err}");
+    let err = stderr_of(0, bin().args(["dbc", "check", dbc.to_str().unwrap()]));
     assert!(
         err.contains("INV_Status: 9 bytes is no CAN FD length"),
         "{err}"
@@ -477,12 +481,7 @@ fn a_declared_range_wider_than_the_bits_is_warned_of_and_refused_where_a_role_ne
     );
     assert_ne!(narrow, text);
     std::fs::write(&dbc, narrow).unwrap();
-    let out = bin()
-        .args(["dbc", "check", dbc.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(0), "{err}");
+    let err = stderr_of(0, bin().args(["dbc", "check", dbc.to_str().unwrap()]));
     assert!(
         err.contains("ECU_TorqueReq.TorqueReq") && err.contains("wider than its 12 bits"),
         "{err}"
@@ -702,40 +701,20 @@ fn a_fault_scenario_that_never_acts_fails_the_run() {
     // run tests nothing of it: exit 1, the fault and the message named (it passed with exit 0
     // and "0 events" before). On the bench's own bus it acts and the run passes.
     let d = tmpdir("inert");
-    let out = bin()
-        .args([
-            "sim",
-            "config/vendor-inverter.toml",
-            "--faults",
-            "tests/faults/bad-crc.toml",
-            "--out",
-        ])
-        .arg(d.join("vendor"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    let sim = |cfg: &str, out: &str, code: i32| {
+        stderr_of(
+            code,
+            bin()
+                .args(["sim", cfg, "--faults", "tests/faults/bad-crc.toml", "--out"])
+                .arg(d.join(out)),
+        )
+    };
+    let err = sim("config/vendor-inverter.toml", "vendor", 1);
     assert!(
         err.contains("fault 0 (bad_crc of ECU_TorqueReq") && err.contains("never acted"),
         "{err}"
     );
-    let ok = bin()
-        .args([
-            "sim",
-            "config/engine-start.toml",
-            "--faults",
-            "tests/faults/bad-crc.toml",
-            "--out",
-        ])
-        .arg(d.join("bench"))
-        .output()
-        .unwrap();
-    assert_eq!(
-        ok.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    sim("config/engine-start.toml", "bench", 0);
 }
 
 #[test]

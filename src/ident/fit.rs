@@ -551,16 +551,32 @@ fn levenberg_marquardt(
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_fit_recovers_a_synthetic_response_with_known_parameters() {
-        // The bench's belt (Ω01 125.75, Ω02 47.38, Ω0 134.38 rad/s) with d_T 0.0567, a crank
-        // load, 2.1 ms of delay: the exact model on a 0.5 Hz grid, 2-40 Hz, coherence 0.98.
-        let k = Known {
+    /// The bench's known lags, continuous (no sampling).
+    fn bench_known() -> Known {
+        Known {
             ratio: 2.14,
             torque_lag_s: 0.00016,
             speed_filter_s: 0.0005,
             sample_s: 0.0,
-        };
+        }
+    }
+
+    /// A response `h` on the grid `f_hz` with coherence 0.98 everywhere.
+    fn frf_of(f_hz: Vec<f64>, h: &[Complex<f64>]) -> Frf {
+        Frf {
+            re: h.iter().map(|c| c.re).collect(),
+            im: h.iter().map(|c| c.im).collect(),
+            coherence: vec![0.98; f_hz.len()],
+            f_hz,
+            segments: 9,
+        }
+    }
+
+    #[test]
+    fn the_fit_recovers_a_synthetic_response_with_known_parameters() {
+        // The bench's belt (Ω01 125.75, Ω02 47.38, Ω0 134.38 rad/s) with d_T 0.0567, a crank
+        // load, 2.1 ms of delay: the exact model on a 0.5 Hz grid, 2-40 Hz, coherence 0.98.
+        let k = bench_known();
         let truth = TwoMassFit {
             j_bsg_kg_m2: 0.0037,
             j_ice_kg_m2: 0.12,
@@ -575,13 +591,7 @@ mod tests {
         let p = params(&truth, k.ratio);
         let f_hz: Vec<f64> = (4..=80).map(|i| i as f64 * 0.5).collect();
         let h: Vec<Complex<f64>> = f_hz.iter().map(|&f| model(&p, &k, f)).collect();
-        let frf = Frf {
-            re: h.iter().map(|c| c.re).collect(),
-            im: h.iter().map(|c| c.im).collect(),
-            coherence: vec![0.98; f_hz.len()],
-            f_hz,
-            segments: 9,
-        };
+        let frf = frf_of(f_hz, &h);
         let fit = fit(
             &frf,
             &k,
@@ -613,12 +623,7 @@ mod tests {
         // the band (measured: a crank of 1e-4 kg m², Ω0 at 292 Hz), or by running an inertia or
         // the belt to its bound: either is said, instead of a model that is not finite or a
         // resonance nobody measured.
-        let k = Known {
-            ratio: 2.14,
-            torque_lag_s: 0.00016,
-            speed_filter_s: 0.0005,
-            sample_s: 0.0,
-        };
+        let k = bench_known();
         let j_total = 0.12 + 0.0037 * 2.14 * 2.14;
         let f_hz: Vec<f64> = (4..=80).map(|i| i as f64 * 0.5).collect();
         let h: Vec<Complex<f64>> = f_hz
@@ -629,13 +634,7 @@ mod tests {
                     / (j_total * s * (1.0 + s * k.torque_lag_s) * (1.0 + s * k.speed_filter_s))
             })
             .collect();
-        let frf = Frf {
-            re: h.iter().map(|c| c.re).collect(),
-            im: h.iter().map(|c| c.im).collect(),
-            coherence: vec![0.98; f_hz.len()],
-            f_hz,
-            segments: 9,
-        };
+        let frf = frf_of(f_hz, &h);
         let guess = Guess {
             j_total_crank_kg_m2: j_total,
             delay_s: 0.001,

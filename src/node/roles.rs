@@ -951,31 +951,29 @@ impl Resolved {
                 Span::BsgSpeed => Some((-7000.0 * ctx.ratio, 7000.0 * ctx.ratio)),
                 Span::CrankSpeed => Some((0.0, 7000.0)),
             };
-            if let (Some((lo, hi)), true) = (span, sd.has_range()) {
+            if let Some((lo, hi)) = span {
                 let (a, c) = (bd.to_dbc(lo), bd.to_dbc(hi));
                 let (dlo, dhi) = (a.min(c), a.max(c));
                 let tol = 1e-9 * (dhi - dlo).abs().max(1.0);
-                if sd.min > dlo + tol || sd.max < dhi - tol {
+                if sd.has_range() && (sd.min > dlo + tol || sd.max < dhi - tol) {
                     return Err(err(dotted, format!(
                         "range [{}, {}] cannot carry [{lo}, {hi}] {} (that is [{}, {}] in the DBC's units)",
                         sd.min, sd.max, spec.unit, sig4(dlo), sig4(dhi))));
                 }
-            }
-            // And its bits: a declared range wider than they carry passes the check above, and
-            // every frame with a value beyond them would fail to encode and not be sent.
-            if let (Some((lo, hi)), Some((blo, bhi))) = (span, sd.raw_span()) {
-                let (a, c) = (bd.to_dbc(lo), bd.to_dbc(hi));
-                let (dlo, dhi) = (a.min(c), a.max(c));
-                let tol = 0.5 * sd.factor.abs() + 1e-9 * (dhi - dlo).abs().max(1.0);
-                if blo > dlo + tol || bhi < dhi - tol {
-                    return Err(err(dotted, format!(
-                        "its {} bits (factor {}, offset {}) carry only [{}, {}] in the DBC's units, not [{lo}, {hi}] {} (that is [{}, {}]){}",
-                        sd.size, sd.factor, sd.offset, sig4(blo), sig4(bhi), spec.unit, sig4(dlo), sig4(dhi),
-                        if sd.range_beyond_bits().is_some() {
-                            format!("; its declared range [{}, {}] is wider than its bits", sd.min, sd.max)
-                        } else {
-                            String::new()
-                        })));
+                // And its bits: a declared range wider than they carry passes the check above,
+                // and every frame with a value beyond them would fail to encode and not be sent.
+                if let Some((blo, bhi)) = sd.raw_span() {
+                    let tol = tol + 0.5 * sd.factor.abs();
+                    if blo > dlo + tol || bhi < dhi - tol {
+                        return Err(err(dotted, format!(
+                            "its {} bits (factor {}, offset {}) carry only [{}, {}] in the DBC's units, not [{lo}, {hi}] {} (that is [{}, {}]){}",
+                            sd.size, sd.factor, sd.offset, sig4(blo), sig4(bhi), spec.unit, sig4(dlo), sig4(dhi),
+                            if sd.range_beyond_bits().is_some() {
+                                format!("; its declared range [{}, {}] is wider than its bits", sd.min, sd.max)
+                            } else {
+                                String::new()
+                            })));
+                    }
                 }
             }
             // The inverter's roles live in the inverter's DBC: one bound elsewhere (say, the
