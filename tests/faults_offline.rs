@@ -247,6 +247,64 @@ fn a_silent_loss_is_unexplained_and_an_accepted_bad_frame_is_missed() {
     assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
 }
 
+/// With a tolerated counter skip (`max_delta_counter = 3`), a dropped status frame is no
+/// rejection: the next frame is accepted and the ECU's monitor counts one frame lost. The
+/// account takes that count as the drop's detection (before, it called the drop undetected, a
+/// disagreement in 130 of 2000 random vendor scenarios); a skip no fault explains is
+/// unexplained.
+#[test]
+fn a_tolerated_counter_skip_is_the_drops_detection() {
+    let sets = ["bus.monitor.max_delta_counter=3"];
+    let (s, db, sc, r, mut fr) = run("single-drop-speed", &sets);
+    let c = counts(&r, false, "INV_Status");
+    assert_eq!((c.frames_lost, c.counter_jump), (1, 0), "{c:?}");
+    assert_eq!(rejected(&r, false), 0, "nothing rejected at the ECU");
+    let a = account(
+        &db,
+        &sc,
+        &fr.log,
+        &fr.verdicts,
+        r.summary.simulated_s,
+        s.bus.monitor.sync_frames,
+    );
+    assert!(a.ok(), "{:?}", a.problems());
+    assert_eq!(a.faults[0].detected, 1, "{:?}", a.faults[0]);
+    // The logged skip is on the frame after the drop, and only there.
+    let skips: Vec<f64> = fr.verdicts[0]
+        .iter()
+        .filter_map(|l| match *l {
+            Logged::Frame { t_s, lost, .. } if lost > 0 => Some(t_s),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(skips.len(), 1, "{skips:?}");
+    assert!(skips[0] > 0.05 && skips[0] < 0.0525, "{skips:?}");
+
+    // A skip on a frame no fault disturbed: unexplained.
+    let late = fr.verdicts[0]
+        .iter()
+        .rposition(|l| {
+            matches!(
+                l,
+                Logged::Frame {
+                    verdict: Verdict::Accepted,
+                    ..
+                }
+            )
+        })
+        .unwrap();
+    if let Logged::Frame { lost, .. } = &mut fr.verdicts[0][late] {
+        *lost = 2;
+    }
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.unexplained.len(), 1, "{:?}", a.problems());
+    assert!(
+        a.unexplained[0].contains("2 frame(s) lost"),
+        "{:?}",
+        a.unexplained
+    );
+}
+
 #[test]
 fn a_run_repeats_exactly_from_its_seed() {
     let (s, db) = scenario(&[]);

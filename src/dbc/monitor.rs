@@ -280,6 +280,8 @@ struct MsgState {
     fresh_rx: super::secoc::FreshnessRx,
     /// When the frame that set `last_counter` arrived (a second sender repeats it soon).
     counter_set_s: f64,
+    /// Frames lost before the last frame that passed the counter check (its skip less one).
+    gap: u8,
     /// Failed MAC checks since `auth_fail_window_s`.
     auth_fails: u32,
     auth_fail_window_s: f64,
@@ -321,6 +323,9 @@ pub enum Logged {
         extended: bool,
         /// The verdict.
         verdict: Verdict,
+        /// Frames the counter says were lost just before this one (an accepted frame whose
+        /// counter skipped within `max_delta_counter`; counted in `frames_lost`), else 0.
+        lost: u8,
     },
     /// Message `mi` went stale at `t_s` (counted in `timeouts`).
     Timeout {
@@ -356,6 +361,7 @@ impl Monitor {
                 intrusion_pending: false,
                 fresh_rx: Default::default(),
                 counter_set_s: f64::NEG_INFINITY,
+                gap: 0,
                 auth_fails: 0,
                 auth_fail_window_s: f64::NEG_INFINITY,
             })
@@ -409,11 +415,16 @@ impl Monitor {
     ) -> (Verdict, Option<usize>) {
         let (verdict, mi) = self.judge_frame(t_s, id, extended, data);
         if let Some(log) = &mut self.log {
+            let lost = match mi {
+                Some(mi) if verdict == Verdict::Accepted => self.states[mi].gap,
+                _ => 0,
+            };
             log.push(Logged::Frame {
                 t_s,
                 id,
                 extended,
                 verdict,
+                lost,
             });
         }
         (verdict, mi)
@@ -655,6 +666,7 @@ fn judge(
         }
     }
     if let Some(ci) = m.counter {
+        st.gap = 0;
         let c = codec::extract_raw(&m.signals[ci], data, m.size) as u8;
         let modulus = e2e::counter_modulus(m);
         if u16::from(c) >= modulus {
@@ -676,6 +688,7 @@ fn judge(
                 return Err(Reject::CounterJump);
             }
             st.counts.frames_lost += u64::from(d - 1);
+            st.gap = d - 1;
         } else {
             st.last_counter = Some(c);
             keep_payload(&mut st.counter_payload, data);

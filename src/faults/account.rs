@@ -15,7 +15,10 @@
 //!   is that fault's consequence (the counter resync after a jump or a gap, a second sender's
 //!   quarantine, a MAC lockout), and so is a timeout while disturbed or within one timeout of
 //!   the fault's last event on the message;
-//! - anything else is **unexplained**: a rejection no fault accounts for.
+//! - an accepted frame whose counter skipped within `max_delta_counter` (the monitor counts
+//!   the frames lost, `frames_lost`, and takes it) is a detection of the fault disturbing the
+//!   message, as a rejection would be;
+//! - anything else is **unexplained**: a rejection, or a counter skip, no fault accounts for.
 //!
 //! A fault with events and no detection is accounted for when its frames were all accepted as
 //! valid frames none of which had to be rejected (an in-range override, a stuck value, a
@@ -36,7 +39,8 @@ pub struct FaultAccount {
     pub kind: &'static str,
     /// Events (frames it acted on, frames it sent).
     pub events: u64,
-    /// Rejections, unknown IDs and timeouts it explains.
+    /// Rejections, unknown IDs, timeouts and tolerated counter skips (frames counted lost) it
+    /// explains.
     pub detected: u64,
     /// Frames it made or changed that reached the receiver.
     pub delivered: u64,
@@ -152,6 +156,7 @@ pub fn account(
                     id,
                     extended,
                     verdict,
+                    ..
                 } => {
                     let Some((m, _)) = db.by_id(id, extended) else {
                         continue;
@@ -181,7 +186,7 @@ pub fn account(
         // The faults that disturb each message (a mask, and the last), and since when.
         let mut disturbed: Vec<Option<(Tag, f64)>> = vec![None; nm];
         let mut recent: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, 0); nm];
-        let frames: Vec<(f64, u32, bool, Verdict)> = verdicts[si]
+        let frames: Vec<(f64, u32, bool, Verdict, u8)> = verdicts[si]
             .iter()
             .filter_map(|l| match *l {
                 Logged::Frame {
@@ -189,7 +194,8 @@ pub fn account(
                     id,
                     extended,
                     verdict,
-                } => Some((t_s, id, extended, verdict)),
+                    lost,
+                } => Some((t_s, id, extended, verdict, lost)),
                 Logged::Timeout { .. } => None,
             })
             .collect();
@@ -269,7 +275,7 @@ pub fn account(
                     tag,
                 } if to == side => {
                     judge_timeouts(t_s - 1e-9, &disturbed, &recent, &mut acc);
-                    let Some(&(vt, vid, vext, verdict)) = frames.get(k) else {
+                    let Some(&(vt, vid, vext, verdict, lost)) = frames.get(k) else {
                         acc.tap_mismatch = Some(format!(
                             "the {} was handed {} frames or more, its monitor judged {}",
                             side_name(side),
@@ -326,6 +332,11 @@ pub fn account(
                             } else if bad {
                                 credit(&mut acc, by);
                             } else {
+                                if lost > 0 {
+                                    // Accepted past a tolerated counter skip: the receiver
+                                    // counted the frames missing before it.
+                                    credit(&mut acc, by);
+                                }
                                 let shared = (tag.faults & !bit(f)) != 0;
                                 for g in faults_of(tag) {
                                     acc.faults[g].accepted += 1;
@@ -345,8 +356,20 @@ pub fn account(
                             _ => acc.unexplained.push(what()),
                         },
                         // A genuine frame sent after the disturbance, accepted: the message is
-                        // back in order (one sent before it was still in flight).
+                        // back in order (one sent before it was still in flight). Past a
+                        // counter skip within `max_delta_counter`, the receiver counted the
+                        // frames lost before it: the disturbing fault's detection, or a loss
+                        // no fault explains.
                         (None, Some(m)) => {
+                            if lost > 0 {
+                                match disturbed[m] {
+                                    Some((by, _)) => credit(&mut acc, by),
+                                    None => acc.unexplained.push(format!(
+                                        "{}, {lost} frame(s) lost before it (counter skip)",
+                                        what()
+                                    )),
+                                }
+                            }
                             if disturbed[m].is_some_and(|(_, since)| sent_s > since + 1e-12) {
                                 disturbed[m] = None;
                             }
