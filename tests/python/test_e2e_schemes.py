@@ -52,3 +52,33 @@ def test_encoded_checksums_match_an_independent_implementation(bsg_hil, root, na
                               f"{ident}#{bytes(bad).hex()}"], cwd=root, capture_output=True, text=True, check=True)
         good_j, bad_j = [json.loads(l) for l in out.stdout.splitlines()]
         assert good_j["e2e_crc_ok"] is True and bad_j["e2e_crc_ok"] is False
+
+
+@pytest.mark.parametrize("dbc", ["dbc/bsg_p0.dbc", "dbc/examples/acme_bsg48_mcu.dbc", "tests/dbc/e2e_schemes.dbc",
+                                 "tests/dbc/foreign_j1939.dbc"])
+def test_signal_bits_place_values_where_cantools_does(root, dbc):
+    """The gateway writes a vendor's counter by bit positions (Intel or Motorola): each integer
+    signal's value set with ``set_bits`` into a random payload decodes to that value in cantools,
+    and no other signal's bits change."""
+    db = cantools.database.load_file(root / dbc)
+    rng = random.Random(dbc)
+    n = 0
+    for msg in db.messages:
+        if msg.is_multiplexed() or msg.length > 8:
+            continue
+        for sig in msg.signals:
+            if sig.is_float:
+                continue
+            for _ in range(8):
+                data = bytearray(rng.randrange(256) for _ in range(msg.length))
+                before = msg.decode(bytes(data), decode_choices=False, scaling=False)
+                v = rng.randrange(1 << sig.length)
+                e2e.set_bits(data, e2e.signal_bits(sig), v)
+                after = msg.decode(bytes(data), decode_choices=False, scaling=False)
+                assert after[sig.name] & ((1 << sig.length) - 1) == v, (msg.name, sig.name)
+                assert e2e.get_bits(data, e2e.signal_bits(sig)) == v
+                for other in msg.signals:
+                    if other.name != sig.name and not set(e2e.signal_bits(other)) & set(e2e.signal_bits(sig)):
+                        assert after[other.name] == before[other.name], (msg.name, sig.name, other.name)
+                n += 1
+    assert n > 100

@@ -109,10 +109,8 @@ def test_the_shipped_fault_scenarios_load(root):
         gateway.load_scenario(f, db)
 
 
-def test_an_e2e_fault_on_a_counter_the_gateway_cannot_rewrite_is_refused(root, tmp_path):
-    # The gateway rewrites the bench's 4-bit counter; on a 3-bit one its counter_jump would
-    # write values the counter cannot hold. Refused at load, naming the counter; the bench's
-    # own DBC loads as before.
+def test_e2e_faults_need_what_they_work_on(root, tmp_path):
+    # A 3-bit counter: a jump of 7 is fine, 8 is a whole turn (refused); the bench's DBC loads.
     text = (root / DBC).read_text().replace("SG_ Counter : 8|4@1+ (1,0) [0|15] \"\" INV",
                                             "SG_ Counter : 8|3@1+ (1,0) [0|7] \"\" INV")
     assert "8|3@1+" in text
@@ -120,15 +118,77 @@ def test_an_e2e_fault_on_a_counter_the_gateway_cannot_rewrite_is_refused(root, t
     dbc.write_text(text)
     narrow = cantools.database.load_file(dbc)
     f = tmp_path / "jump.toml"
-    f.write_text('[[fault]]\nkind = "counter_jump"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\njump = 3\n')
-    with pytest.raises(gateway.ScenarioError, match="Counter is not the bench's 4-bit counter"):
+    f.write_text('[[fault]]\nkind = "counter_jump"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\njump = 8\n')
+    with pytest.raises(gateway.ScenarioError, match="key 'jump': 8 is a turn or more of ECU_TorqueReq's counter"):
         gateway.load_scenario(f, narrow)
     gateway.load_scenario(f, cantools.database.load_file(root / DBC))
-    # A valid inject writes the counter too.
-    f.write_text('[[fault]]\nkind = "inject"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nsignals = { TorqueReq = 5 }\n')
-    with pytest.raises(gateway.ScenarioError, match="key 'message'.*from bit 8"):
-        gateway.load_scenario(f, narrow)
-    gateway.load_scenario(f, cantools.database.load_file(root / DBC))
+    f.write_text('[[fault]]\nkind = "counter_jump"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\njump = 7\n')
+    gateway.load_scenario(f, narrow)
+    # The vendor's messages carry no E2E attributes: with --dbc alone there is nothing to break;
+    # with the scenario's [bus.e2e] (its xor checksum and alive counter) there is.
+    vendor = gateway.load_dbc([root / "dbc/bsg_p0.dbc", root / "dbc/examples/acme_bsg48_mcu.dbc"])
+    f.write_text('[[fault]]\nkind = "bad_crc"\nmessage = "MCU_Command"\nat_s = 0.1\n')
+    with pytest.raises(gateway.ScenarioError, match="MCU_Command has no E2E counter and checksum"):
+        gateway.load_scenario(f, vendor)
+    counter_only = gateway.e2e_specs(vendor, {"MCU_Command": {"scheme": "counter", "counter": "MCU_AliveCnt"}}, "x.toml")
+    with pytest.raises(gateway.ScenarioError, match=r"MCU_Command's E2E \(counter\) has no checksum"):
+        gateway.load_scenario(f, vendor, counter_only)
+    with pytest.raises(gateway.ScenarioError, match=r"x.toml: \[bus.e2e.MCU_Command\]: key 'checksum': .* no signal 'Nope'"):
+        gateway.e2e_specs(vendor, {"MCU_Command": {"scheme": "xor", "checksum": "Nope"}}, "x.toml")
+
+
+def vendor_frames(bsg_hil, root, n, period=0.02):
+    """MCU_Command frames as bsg-hil encodes them under config/vendor-inverter.toml (xor
+    checksum over bytes 0..6 from 0xFF, Motorola 4-bit alive counter): torque k, counter k."""
+    out = []
+    for k in range(n):
+        p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", "config/vendor-inverter.toml", "MCU_Command",
+                            f"MCU_TrqCmd={k}", f"MCU_AliveCnt={k % 16}", "MCU_ModeReq=2"],
+                           cwd=root, capture_output=True, text=True, check=True)
+        ident, data = p.stdout.strip().split("#")
+        out.append((period, can.Message(arbitration_id=int(ident, 16), is_extended_id=True, data=bytes.fromhex(data))))
+    return out
+
+
+def test_with_a_vendor_config_the_gateway_writes_the_vendors_e2e(bsg_hil, root, tmp_path):
+    """--config config/vendor-inverter.toml: the faults work on the vendor's own scheme (an xor
+    checksum and a Motorola counter, which the bench's CRC-8 and Intel counter would corrupt).
+    bsg-hil's own decoder judges what came out: an override keeps a valid checksum and its
+    counter, a counter jump of 3 is a valid frame three ahead, a broken checksum is broken, and
+    every other frame passes byte for byte."""
+    sent = vendor_frames(bsg_hil, root, 30)
+    scenario = (
+        '[[fault]]\nkind = "override"\nmessage = "MCU_Command"\nsignal = "MCU_TrqCmd"\nvalue = 42\nat_s = 0.1\ncount = 2\n'
+        '[[fault]]\nkind = "counter_jump"\nmessage = "MCU_Command"\njump = 3\nat_s = 0.25\n'
+        '[[fault]]\nkind = "bad_crc"\nmessage = "MCU_Command"\nat_s = 0.4\n'
+    )
+    rc, got, events = run_gateway(root, tmp_path, "vendor", scenario, sent, duration_s=1.5,
+                                  source=["--config", "config/vendor-inverter.toml", "--bsg-hil", str(bsg_hil)])
+    assert rc == 0
+    assert len(got) == len(sent), (len(got), len(sent))
+    lines = "\n".join(f"{m.arbitration_id:08X}#{bytes(m.data).hex().upper()}" for m in got) + "\n"
+    p = subprocess.run([str(bsg_hil), "dbc", "decode", "--config", "config/vendor-inverter.toml"], input=lines,
+                       cwd=root, capture_output=True, text=True, check=True)
+    dec = [json.loads(l) for l in p.stdout.splitlines()]
+    assert len(dec) == len(got)
+    by_kind = {}
+    for ev in events:
+        by_kind.setdefault(ev["kind"], []).append(ev)
+    assert [len(by_kind.get(k, [])) for k in ("override", "counter_jump", "bad_crc")] == [2, 1, 1], events
+    changed = []
+    for k, ((_, want), m, d) in enumerate(zip(sent, got, dec)):
+        if bytes(m.data) == bytes(want.data):
+            assert d["e2e_crc_ok"], k
+            continue
+        changed.append(k)
+        sig = d["signals"]
+        if sig["MCU_TrqCmd"] == 42:
+            assert d["e2e_crc_ok"] and sig["MCU_AliveCnt"] == k % 16, (k, d)
+        elif sig["MCU_AliveCnt"] == (k + 3) % 16:
+            assert d["e2e_crc_ok"] and sig["MCU_TrqCmd"] == k, (k, d)
+        else:
+            assert not d["e2e_crc_ok"] and sig["MCU_TrqCmd"] == k and sig["MCU_AliveCnt"] == k % 16, (k, d)
+    assert len(changed) == 4, changed
 
 
 class Peer:
@@ -143,10 +203,11 @@ class Peer:
         self.b.shutdown()
 
 
-def run_gateway(root, tmp_path, tag, scenario, frames, duration_s=1.5):
+def run_gateway(root, tmp_path, tag, scenario, frames, duration_s=1.5, source=None):
     """Runs the gateway (in this process, virtual buses) on ``scenario``; sends ``frames`` (a
     list of (delay, can.Message)) from the ECU's side; returns (exit code, frames the plant's
-    side got, log events)."""
+    side got, log events). ``source``: the DBC arguments (default ``--dbc`` the bench's)."""
+    source = source or ["--dbc", str(root / DBC)]
     f = tmp_path / f"{tag}.toml"
     f.write_text(scenario)
     log = tmp_path / f"{tag}.jsonl"
@@ -154,8 +215,8 @@ def run_gateway(root, tmp_path, tag, scenario, frames, duration_s=1.5):
     result = {}
 
     def gw():
-        result["rc"] = gateway.main(["--a", f"{tag}-a", "--b", f"{tag}-b", "--interface", "virtual", "--dbc",
-                                     str(root / DBC), "--scenario", str(f), "--log", str(log),
+        result["rc"] = gateway.main(["--a", f"{tag}-a", "--b", f"{tag}-b", "--interface", "virtual", *source,
+                                     "--scenario", str(f), "--log", str(log),
                                      "--duration-s", str(duration_s)])
 
     th = threading.Thread(target=gw)

@@ -24,12 +24,53 @@ def crc8_sae_j1850(data: bytes, crc: int = 0xFF, final_xor: int = 0xFF) -> int:
 
 @dataclass(frozen=True)
 class E2eSpec:
-    """Where a message keeps its E2E fields."""
+    """Where a message keeps its E2E fields, and its scheme (the DBC attributes' default, or a
+    ``[bus.e2e.<Message>]`` table of a bsg-hil scenario: :func:`spec_from_config`)."""
 
     data_id: int
-    counter_signal: str
-    crc_signal: str
-    crc_byte: int
+    counter_signal: str | None
+    crc_signal: str | None
+    crc_byte: int | None
+    scheme: str = "crc8-sae-j1850"
+    # The counter's bit positions (bit k of byte b is 8 b + k), least significant first.
+    counter_bits: tuple = ()
+    data_id_mode: str = "both"
+    data_id_list: tuple = ()
+    init: int = 0
+    covered: tuple | None = None
+
+    @property
+    def modulus(self) -> int:
+        """Counter values in use: 0..14 for profile 1, else every value of its bits."""
+        return 15 if self.scheme == "autosar-p1" else 1 << len(self.counter_bits)
+
+
+def signal_bits(sig) -> list:
+    """A cantools signal's bit positions (bit k of byte b is 8 b + k), least significant first:
+    Intel upwards from the start bit, Motorola from its most significant bit (the DBC start bit)
+    down each byte and on into the next."""
+    if sig.byte_order == "little_endian":
+        return list(range(sig.start, sig.start + sig.length))
+    bits, p = [], sig.start
+    for _ in range(sig.length):
+        bits.append(p)
+        p = p - 1 if p % 8 else p + 15
+    return bits[::-1]
+
+
+def get_bits(data, bits) -> int:
+    """The unsigned value at ``bits`` (least significant first) of a payload."""
+    return sum(((data[b // 8] >> (b % 8)) & 1) << i for i, b in enumerate(bits))
+
+
+def set_bits(data: bytearray, bits, value: int) -> bytearray:
+    """Writes ``value`` into ``bits`` (least significant first) of a payload, in place."""
+    for i, b in enumerate(bits):
+        if (value >> i) & 1:
+            data[b // 8] |= 1 << (b % 8)
+        else:
+            data[b // 8] &= ~(1 << (b % 8)) & 0xFF
+    return data
 
 
 def _attr(obj, name):
@@ -63,13 +104,71 @@ def e2e_spec(msg: cantools.database.can.Message, db: cantools.database.can.Datab
             crc = sig
     if counter is None or crc is None:
         return None
-    return E2eSpec(int(data_id), counter.name, crc.name, crc.start // 8)
+    return E2eSpec(int(data_id), counter.name, crc.name, crc.start // 8, counter_bits=tuple(signal_bits(counter)))
+
+
+SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2")
+CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes", "max_delta"}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str) -> E2eSpec | None:
+    """A message's E2E from its ``[bus.e2e.<Message>]`` table (as ``bsg-hil config`` prints it,
+    checked there against the DBC already; checked again here for what this module reads).
+    None for scheme ``none``. ``where`` names the file and table in errors."""
+    unknown = set(table) - CONFIG_KEYS
+    if unknown:
+        raise ConfigError(f"{where}: key {sorted(unknown)[0]!r}: unknown (known: {', '.join(sorted(CONFIG_KEYS))})")
+    scheme = table.get("scheme")
+    if scheme not in SCHEMES:
+        raise ConfigError(f"{where}: key 'scheme': {scheme!r} is not one of {', '.join(SCHEMES)}")
+    if scheme == "none":
+        return None
+
+    def signal(key):
+        name = table.get(key)
+        if name is None:
+            return None
+        try:
+            return msg.get_signal_by_name(name)
+        except KeyError:
+            raise ConfigError(f"{where}: key {key!r}: {msg.name} has no signal {name!r}") from None
+
+    counter, crc = signal("counter"), signal("checksum")
+    if scheme in ("counter", "autosar-p1", "autosar-p2") and counter is None:
+        raise ConfigError(f"{where}: key 'counter': scheme {scheme} needs one")
+    if scheme != "counter" and crc is None:
+        raise ConfigError(f"{where}: key 'checksum': scheme {scheme} needs one")
+    if crc is not None and (crc.length != 8 or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
+        raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned 8-bit signal")
+    covered = table.get("bytes")
+    return E2eSpec(
+        data_id=int(table.get("data_id", 0)),
+        counter_signal=counter.name if counter is not None else None,
+        crc_signal=crc.name if crc is not None else None,
+        crc_byte=crc.start // 8 if crc is not None else None,
+        scheme=scheme,
+        counter_bits=tuple(signal_bits(counter)) if counter is not None else (),
+        data_id_mode=table.get("data_id_mode", "both"),
+        data_id_list=tuple(table.get("data_id_list", ())),
+        init=int(table.get("init", 0)),
+        covered=tuple(covered) if covered is not None else None,
+    )
 
 
 def frame_crc(spec: E2eSpec, payload: bytes) -> int:
-    """CRC over data ID (little endian) and the payload without the CRC byte."""
-    covered = bytes([spec.data_id & 0xFF, spec.data_id >> 8]) + payload[: spec.crc_byte] + payload[spec.crc_byte + 1 :]
-    return crc8_sae_j1850(covered)
+    """The checksum byte ``payload`` must carry under ``spec``'s scheme (CRC-8 SAE J1850 over
+    the data ID, low byte first, and the payload without the checksum byte, by default)."""
+    if spec.scheme == "crc8-sae-j1850" and spec.covered is None:
+        covered = bytes([spec.data_id & 0xFF, spec.data_id >> 8]) + payload[: spec.crc_byte] + payload[spec.crc_byte + 1 :]
+        return crc8_sae_j1850(covered)
+    counter = get_bits(payload, spec.counter_bits) if spec.counter_bits else 0
+    return scheme_checksum(spec.scheme, bytes(payload), spec.crc_byte, counter=counter, data_id=spec.data_id,
+                           data_id_mode=spec.data_id_mode, data_id_list=list(spec.data_id_list), init=spec.init,
+                           covered=spec.covered)
 
 
 def protect(db, msg: cantools.database.can.Message, values: dict, counter: int) -> bytes:

@@ -8,6 +8,12 @@ measured from the first frame the gateway sees (the bench's first cycle). Every 
 is logged as one JSON line: ``{"t": s, "fault": index, "kind": ..., "message": ..., "id": ...}``.
 The gateway prints ``READY`` on stdout once both interfaces are open.
 
+E2E: with ``--dbc``, as the DBC's attributes declare it (``E2EDataID``, ``E2ESignalType``: the
+bench's CRC-8 SAE J1850). With ``--config SCENARIO.toml`` (a bsg-hil scenario, e.g. a vendor's)
+instead, the DBC files and each message's ``[bus.e2e]`` scheme are taken from it, as
+``bsg-hil config`` resolves them; every scheme is written, on a counter of any width and byte
+order.
+
 Scenario file (TOML): an optional ``[bus]`` table and a list of ``[[fault]]`` tables.
 
 ``[bus]`` makes the gateway emulate the physical bus between the two sides (a vcan has no bit
@@ -49,6 +55,8 @@ import heapq
 import json
 import os
 import random
+import shutil
+import subprocess
 import sys
 import threading
 import time
@@ -129,10 +137,71 @@ class ScenarioError(ValueError):
     pass
 
 
-def load_scenario(path, db):
+def e2e_specs(db, tables=None, where=""):
+    """Each message's E2E: from the DBC's attributes (the bench's CRC-8 SAE J1850 and counter),
+    replaced by a ``[bus.e2e.<Message>]`` table of ``tables`` where there is one (a bsg-hil
+    scenario's, :func:`resolve_config`)."""
+    specs = {m.name: e2e.e2e_spec(m, db) for m in db.messages}
+    for name, table in (tables or {}).items():
+        try:
+            m = db.get_message_by_name(name)
+        except KeyError:
+            raise ScenarioError(f"{where}: [bus.e2e.{name}]: no message {name!r} in the DBC") from None
+        try:
+            specs[name] = e2e.spec_from_config(m, table, f"{where}: [bus.e2e.{name}]")
+        except e2e.ConfigError as err:
+            raise ScenarioError(str(err)) from None
+    return specs
+
+
+def _bsg_hil(given):
+    if given:
+        return given
+    if os.environ.get("BSG_HIL"):
+        return os.environ["BSG_HIL"]
+    found = shutil.which("bsg-hil")
+    if found:
+        return found
+    built = os.path.join(os.path.dirname(__file__), "..", "..", "target", "release", "bsg-hil")
+    return built if os.path.exists(built) else None
+
+
+def resolve_config(path, bsg_hil=None):
+    """The DBC files and ``[bus.e2e]`` tables of a bsg-hil scenario, as ``bsg-hil config``
+    resolves it (includes merged, paths absolute): one reading of the file, bsg-hil's own."""
+    exe = _bsg_hil(bsg_hil)
+    if exe is None:
+        raise ScenarioError(f"{path}: --config runs `bsg-hil config` to read the scenario: give --bsg-hil PATH, "
+                            "set BSG_HIL, or put bsg-hil on PATH")
+    try:
+        p = subprocess.run([exe, "config", str(path)], capture_output=True, text=True, timeout=120)
+    except OSError as err:
+        raise ScenarioError(f"{path}: cannot run {exe}: {err}") from None
+    if p.returncode != 0:
+        raise ScenarioError(f"{path}: `bsg-hil config` refused it (exit {p.returncode}):\n{p.stderr.strip()}")
+    bus = tomllib.loads(p.stdout).get("bus", {})
+    dbc = bus.get("dbc")
+    files = [dbc] if isinstance(dbc, str) else list(dbc or [])
+    if not files:
+        raise ScenarioError(f"{path}: key 'bus.dbc': the scenario names no DBC file")
+    return files, bus.get("e2e", {})
+
+
+def load_dbc(files):
+    """One cantools database of one or more DBC files (later files add their messages)."""
+    db = cantools.database.Database()
+    for f in files:
+        db.add_dbc_file(f)
+    return db
+
+
+def load_scenario(path, db, specs=None):
     """Returns (faults, bus) where bus is the ``[bus]`` table or None. Every key of every fault
-    is checked (name, type, range, the DBC message and signals it names); the first error is a
-    :class:`ScenarioError` naming the file, the fault and the key."""
+    is checked (name, type, range, the DBC message and signals it names, the E2E fields it
+    works on); the first error is a :class:`ScenarioError` naming the file, the fault and the
+    key. ``specs``: each message's E2E (:func:`e2e_specs`; default: the DBC's attributes)."""
+    if specs is None:
+        specs = e2e_specs(db)
     with open(path, "rb") as f:
         try:
             data = tomllib.load(f)
@@ -186,24 +255,22 @@ def load_scenario(path, db):
             except KeyError:
                 raise ScenarioError(f"{where}: key 'message': {f['message']!r} is not in the DBC") from None
         names = {s.name for s in m.signals} if m is not None else set()
-        needs_e2e = k in NEEDS_E2E or (k == "inject" and f.get("e2e", "valid") != "valid")
-        if needs_e2e and e2e.e2e_spec(m, db) is None:
+        # What each kind works on: the checksum (bad_crc, an inject with a bad one) or the counter
+        # (freeze, jump, an inject with a wrong one), in the message's own scheme.
+        mode = f.get("e2e", "valid") if k == "inject" else None
+        needs = {"bad_crc": "checksum", "counter_freeze": "counter", "counter_jump": "counter"}.get(k) \
+            or {"bad_crc": "checksum", "wrong_counter": "counter"}.get(mode)
+        spec = specs.get(m.name) if m is not None else None
+        if needs is not None:
             what = "kind" if k in NEEDS_E2E else "e2e"
-            raise ScenarioError(f"{where}: key {what!r}: {m.name} has no E2E counter and checksum to work on")
-        # The gateway writes the bench's E2E wherever it writes a counter (the E2E kinds, and
-        # every inject on a protected message, a valid one included): a 4-bit little-endian
-        # counter within one byte (and CRC-8 SAE J1850). Another counter it would corrupt, not
-        # advance: refused (the offline `bsg-hil sim --faults` works on the scheme as configured).
-        spec = e2e.e2e_spec(m, db) if m is not None else None
-        if spec is not None and (needs_e2e or k == "inject"):
-            c = m.get_signal_by_name(spec.counter_signal)
-            if c.length != 4 or c.byte_order != "little_endian" or c.start % 8 > 4:
-                what = "kind" if k in NEEDS_E2E else "e2e" if needs_e2e else "message"
-                raise ScenarioError(
-                    f"{where}: key {what!r}: {m.name}'s counter {c.name} is not the bench's 4-bit counter "
-                    f"within one byte (it is {c.length} bits, {c.byte_order}, from bit {c.start}): this gateway "
-                    "cannot write it; use bsg-hil sim --faults, which works on the configured scheme"
-                )
+            if spec is None:
+                raise ScenarioError(f"{where}: key {what!r}: {m.name} has no E2E counter and checksum to work on")
+            if (spec.crc_signal if needs == "checksum" else spec.counter_signal) is None:
+                raise ScenarioError(f"{where}: key {what!r}: {m.name}'s E2E ({spec.scheme}) has no {needs} to work on")
+        if k == "counter_jump" and f.get("jump", 5) >= spec.modulus:
+            raise ScenarioError(
+                f"{where}: key 'jump': {f.get('jump', 5)} is a turn or more of {m.name}'s counter "
+                f"({spec.modulus} values): give a jump below {spec.modulus}")
         if "signal" in f and f["signal"] not in names:
             raise ScenarioError(f"{where}: key 'signal': {m.name} has no signal {f['signal']!r}")
         for sig, v in f.get("signals", {}).items():
@@ -244,7 +311,7 @@ class Gateway:
     """Forwards frames between two buses and applies faults. The hot path (a frame no fault
     targets) does a dictionary lookup and a send; DBC work is done once, at start-up."""
 
-    def __init__(self, a, b, db, faults, log, bus_cfg=None, interface="socketcan"):
+    def __init__(self, a, b, db, faults, log, bus_cfg=None, interface="socketcan", specs=None):
         self.bus = {"a": can.Bus(interface=interface, channel=a, receive_own_messages=False),
                     "b": can.Bus(interface=interface, channel=b, receive_own_messages=False)}
         self.failure = None  # the first exception of any thread: the run is void
@@ -264,7 +331,7 @@ class Gateway:
         self.send_failed = 0  # frames the interface refused (counted in the summary)
         self.events = []  # faults applied, written to the log at the end (no I/O per frame)
         self.by_id = {m.frame_id: m for m in db.messages}
-        self.specs = {m.name: e2e.e2e_spec(m, db) for m in db.messages}
+        self.specs = specs if specs is not None else e2e_specs(db)
         self.targeted = {f["message"] for f in faults if f["kind"] not in BUS_LEVEL}
         self.counted = {f["message"] for f in faults if f["kind"] == "inject"}
         # replay: (direction, message) -> fault indices that capture a frame to resend
@@ -311,22 +378,26 @@ class Gateway:
         return self.by_id.get(frame.arbitration_id)
 
     def reprotect(self, m, data, counter=None):
+        """Writes ``counter`` (modulo the counter's values) and the checksum of the message's
+        scheme into ``data``."""
         spec = self.specs[m.name]
         if spec is None:
             return data
-        if counter is not None:
-            sig = m.get_signal_by_name(spec.counter_signal)
-            byte, shift = sig.start // 8, sig.start % 8
-            data[byte] = (data[byte] & ~(0x0F << shift) & 0xFF) | ((counter & 0x0F) << shift)
-        data[spec.crc_byte] = e2e.frame_crc(spec, bytes(data))
+        if counter is not None and spec.counter_bits:
+            e2e.set_bits(data, spec.counter_bits, counter % spec.modulus)
+        if spec.crc_byte is not None:
+            data[spec.crc_byte] = e2e.frame_crc(spec, bytes(data))
         return data
 
     def counter_of(self, m, data):
         spec = self.specs[m.name]
-        if spec is None:
+        if spec is None or not spec.counter_bits:
             return None
-        sig = m.get_signal_by_name(spec.counter_signal)
-        return (data[sig.start // 8] >> (sig.start % 8)) & 0x0F
+        return e2e.get_bits(data, spec.counter_bits)
+
+    def modulus(self, m):
+        spec = self.specs[m.name]
+        return spec.modulus if spec is not None and spec.counter_bits else 16
 
     def transform(self, direction, frame):
         """Returns [(delay_s, frame)] to send (empty: dropped)."""
@@ -389,7 +460,7 @@ class Gateway:
                 data = self.reprotect(m, data, c)
                 self.record(i, k, name, frame.arbitration_id, counter=c)
             elif k == "counter_jump":
-                c = (self.counter_of(m, data) + f.get("jump", 5)) & 0x0F
+                c = (self.counter_of(m, data) + f.get("jump", 5)) % self.modulus(m)
                 data = self.reprotect(m, data, c)
                 self.record(i, k, name, frame.arbitration_id, counter=c)
             elif k in ("override", "stuck"):
@@ -510,7 +581,7 @@ class Gateway:
         last = self.counters.get((direction, m.name), 0)
         mode = f.get("e2e", "valid")
         if self.specs[m.name] is not None:
-            counter = (last + 1) & 0x0F if mode != "wrong_counter" else (last + 7) & 0x0F
+            counter = (last + 1 if mode != "wrong_counter" else last + 7) % self.modulus(m)
             data = self.reprotect(m, data, counter)
             if mode == "bad_crc":
                 data[self.specs[m.name].crc_byte] ^= 0x5A
@@ -670,21 +741,32 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m bsghil_tools.gateway", description=__doc__.splitlines()[0])
     ap.add_argument("--a", default="vcan0", help="the ECU's interface")
     ap.add_argument("--b", default="vcan1", help="the plant's interface")
-    ap.add_argument("--dbc", required=True)
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--dbc", help="the DBC; E2E from its attributes (the bench's CRC-8 SAE J1850 and counter)")
+    src.add_argument("--config", help="a bsg-hil scenario (a vendor's): its DBC files and each message's [bus.e2e] "
+                                      "scheme, as `bsg-hil config` resolves them")
+    ap.add_argument("--bsg-hil", help="the bsg-hil binary --config runs (default: $BSG_HIL, bsg-hil on PATH, "
+                                      "target/release/bsg-hil)")
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--log", required=True, help="JSON lines, one per fault applied")
     ap.add_argument("--duration-s", type=float, default=10.0)
     ap.add_argument("--interface", default="socketcan", help="python-can interface of --a and --b (socketcan; virtual for tests)")
     ap.add_argument("--summary", help="write the run's summary (faults applied, frames forwarded, wire statistics) here as JSON")
     a = ap.parse_args(argv)
-    db = cantools.database.load_file(a.dbc)
     try:
-        faults, bus_cfg = load_scenario(a.scenario, db)
+        if a.config:
+            files, tables = resolve_config(a.config, a.bsg_hil)
+            db = load_dbc(files)
+            specs = e2e_specs(db, tables, a.config)
+        else:
+            db = cantools.database.load_file(a.dbc)
+            specs = e2e_specs(db)
+        faults, bus_cfg = load_scenario(a.scenario, db, specs)
     except ScenarioError as e:
         print(f"gateway: {e}", file=sys.stderr)
         return 2
     with open(a.log, "w") as log:
-        gw = Gateway(a.a, a.b, db, faults, log, bus_cfg, interface=a.interface)
+        gw = Gateway(a.a, a.b, db, faults, log, bus_cfg, interface=a.interface, specs=specs)
         try:
             gw.run(a.duration_s)
         except GatewayFailure as e:
