@@ -280,6 +280,39 @@ fn a_tolerated_counter_skip_is_the_drops_detection() {
     assert_eq!(skips.len(), 1, "{skips:?}");
     assert!(skips[0] > 0.05 && skips[0] < 0.0525, "{skips:?}");
 
+    // An override riding on the frame after the drop: the skip is still the drop's; the
+    // override's frame arrived valid, which E2E cannot see.
+    let (s2, db2) = scenario(&sets);
+    let text = "[[fault]]\nkind = \"drop\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\nat_s = 0.05\n\
+                [[fault]]\nkind = \"override\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\n\
+                signal = \"BsgSpeed\"\nvalue = 700\nat_s = 0.0505\n";
+    let sc2 = FaultScenario::parse(Path::new("x.toml"), text, &db2).unwrap();
+    let (r2, fr2) = sim::run_with_faults(&s2, s2.ecu.tuning, Some(&sc2)).unwrap();
+    let fr2 = fr2.unwrap();
+    let a2 = account(
+        &db2,
+        &sc2,
+        &fr2.log,
+        &fr2.verdicts,
+        r2.summary.simulated_s,
+        2,
+    );
+    assert!(a2.ok(), "{:?}", a2.problems());
+    assert_eq!(
+        (a2.faults[0].detected, a2.faults[1].detected),
+        (1, 0),
+        "{:?}",
+        a2.faults
+    );
+    assert_eq!(a2.faults[1].accepted, 1, "{:?}", a2.faults[1]);
+    assert!(
+        a2.faults[1]
+            .undetected_because
+            .is_some_and(|w| w.contains("valid frames")),
+        "{:?}",
+        a2.faults[1]
+    );
+
     // A skip on a frame no fault disturbed: unexplained.
     let late = fr.verdicts[0]
         .iter()

@@ -455,8 +455,15 @@ impl Monitor {
         }
         st.last_rx_s = Some(t_s);
         st.second_sender = false;
-        let now_ms = super::secoc::clock_ms(self.clock_origin_ms, t_s);
-        let mut verdict = judge(m, &self.layouts[mi], &self.cfg, st, data, now_ms, t_s);
+        let mut verdict = judge(
+            m,
+            &self.layouts[mi],
+            &self.cfg,
+            st,
+            data,
+            self.clock_origin_ms,
+            t_s,
+        );
         // Guessing MACs: more than AUTH_FAILS_PER_S failures in a second take the message out
         // of use for a second, a forgery among them included (a 24-bit MAC would otherwise fall
         // to brute force within an hour on a 500 kbit/s bus).
@@ -648,7 +655,7 @@ fn judge(
     cfg: &MonitorConfig,
     st: &mut MsgState,
     data: &[u8],
-    now_ms: u64,
+    clock_origin_ms: f64,
     t_s: f64,
 ) -> Result<(), Reject> {
     if data.len() != m.size {
@@ -659,6 +666,8 @@ fn judge(
     }
     if let Some(auth) = &m.secoc {
         use super::secoc::AuthReject;
+        // The shared clock is read for authenticated messages only.
+        let now_ms = super::secoc::clock_ms(clock_origin_ms, t_s);
         match st.fresh_rx.verify(auth, data, now_ms) {
             Ok(_) => {}
             Err(AuthReject::BadMac) => return Err(Reject::AuthBadMac),

@@ -155,6 +155,12 @@ impl TxScheduler {
         Ok(())
     }
 
+    /// Whether message `mi` is authenticated (`[bus.secoc]`): its frames take the shared clock.
+    #[inline]
+    pub fn signs(&self, mi: usize) -> bool {
+        self.db.messages[mi].secoc.is_some()
+    }
+
     /// Next deadline of any slot.
     pub fn next_deadline_s(&self) -> Option<f64> {
         self.slots.iter().map(|s| s.next_s).min_by(f64::total_cmp)

@@ -136,6 +136,29 @@ pub fn account(
             .collect(),
         ..Default::default()
     };
+    // The faults that can leave a counter skip: all but those that only change a value other
+    // than the counter, or repeat a frame.
+    let skippers = sc
+        .faults
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| match f.kind {
+            Kind::Override { signal, .. } | Kind::Stuck { signal } => {
+                f.message.and_then(|m| db.messages[m].counter) == Some(signal)
+            }
+            Kind::Duplicate => false,
+            _ => true,
+        })
+        .fold(0u64, |mask, (i, _)| mask | bit(i));
+    // A counter skip explained by the faults of `by` that can leave one (None: by none).
+    let skip_cause = |by: Tag| {
+        let t = Tag {
+            faults: by.faults & skippers,
+            fault: by.fault.filter(|&f| skippers & bit(f) != 0),
+            ..by
+        };
+        (faults_of(t).next().is_some()).then_some(t)
+    };
     // The last event time of each fault per (side, message), for timeouts and the end of run.
     let mut last_event: Vec<Vec<Vec<f64>>> =
         vec![vec![vec![f64::NEG_INFINITY; nm]; 2]; sc.faults.len()];
@@ -334,8 +357,16 @@ pub fn account(
                             } else {
                                 if lost > 0 {
                                     // Accepted past a tolerated counter skip: the receiver
-                                    // counted the frames missing before it.
-                                    credit(&mut acc, by);
+                                    // counted the frames missing before it, a detection of
+                                    // the fault that made the skip (not of an override
+                                    // riding on the frame).
+                                    match skip_cause(by) {
+                                        Some(t) => credit(&mut acc, t),
+                                        None => acc.unexplained.push(format!(
+                                            "{}, {lost} frame(s) lost before it (counter skip)",
+                                            what()
+                                        )),
+                                    }
                                 }
                                 let shared = (tag.faults & !bit(f)) != 0;
                                 for g in faults_of(tag) {
@@ -362,8 +393,8 @@ pub fn account(
                         // no fault explains.
                         (None, Some(m)) => {
                             if lost > 0 {
-                                match disturbed[m] {
-                                    Some((by, _)) => credit(&mut acc, by),
+                                match disturbed[m].and_then(|(by, _)| skip_cause(by)) {
+                                    Some(t) => credit(&mut acc, t),
                                     None => acc.unexplained.push(format!(
                                         "{}, {lost} frame(s) lost before it (counter skip)",
                                         what()

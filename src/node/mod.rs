@@ -230,7 +230,12 @@ impl Outbox {
     }
 
     fn send(&mut self, mi: usize, t_s: f64, bus: &mut dyn Bus) {
-        let now_ms = crate::dbc::secoc::clock_ms(self.clock_origin_ms, t_s);
+        // The shared clock is read for authenticated messages only (their freshness).
+        let now_ms = if self.tx.signs(mi) {
+            crate::dbc::secoc::clock_ms(self.clock_origin_ms, t_s)
+        } else {
+            0
+        };
         if self
             .tx
             .build_at(mi, &self.values[mi], &mut self.frame, now_ms)

@@ -126,7 +126,12 @@ def test_e2e_faults_need_what_they_work_on(root, tmp_path):
     gateway.load_scenario(f, narrow)
     # The vendor's messages carry no E2E attributes: with --dbc alone there is nothing to break;
     # with the scenario's [bus.e2e] (its xor checksum and alive counter) there is.
-    vendor = gateway.load_dbc([root / "dbc/bsg_p0.dbc", root / "dbc/examples/acme_bsg48_mcu.dbc"])
+    vendor, per_file = gateway.load_dbc([root / "dbc/bsg_p0.dbc", root / "dbc/examples/acme_bsg48_mcu.dbc"])
+    # The bench's messages keep the E2E of their own file's attributes beside the vendor's.
+    specs = gateway.e2e_specs(per_file, {"MCU_Command": {"scheme": "xor", "checksum": "MCU_Command.MCU_Chks"}})
+    assert specs["ECU_TorqueReq"] is not None and specs["ECU_TorqueReq"].crc_byte == 0
+    assert specs["MCU_Command"].scheme == "xor" and specs["MCU_Command"].crc_byte == 7
+    assert specs["MCU_Status1"] is None
     f.write_text('[[fault]]\nkind = "bad_crc"\nmessage = "MCU_Command"\nat_s = 0.1\n')
     with pytest.raises(gateway.ScenarioError, match="MCU_Command has no E2E counter and checksum"):
         gateway.load_scenario(f, vendor)

@@ -132,6 +132,7 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         name = table.get(key)
         if name is None:
             return None
+        name = name.rsplit(".", 1)[-1]  # `Message.Signal` or `Signal`, as bsg-hil takes it
         try:
             return msg.get_signal_by_name(name)
         except KeyError:

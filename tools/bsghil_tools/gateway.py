@@ -140,13 +140,15 @@ class ScenarioError(ValueError):
 def e2e_specs(db, tables=None, where=""):
     """Each message's E2E: from the DBC's attributes (the bench's CRC-8 SAE J1850 and counter),
     replaced by a ``[bus.e2e.<Message>]`` table of ``tables`` where there is one (a bsg-hil
-    scenario's, :func:`resolve_config`)."""
-    specs = {m.name: e2e.e2e_spec(m, db) for m in db.messages}
+    scenario's, :func:`resolve_config`). ``db``: a cantools database, or the list of them one
+    per DBC file (:func:`load_dbc`'s second value: attribute definitions are per file)."""
+    per_file = db if isinstance(db, list) else [db]
+    specs = {m.name: e2e.e2e_spec(m, d) for d in per_file for m in d.messages}
+    messages = {m.name: m for d in per_file for m in d.messages}
     for name, table in (tables or {}).items():
-        try:
-            m = db.get_message_by_name(name)
-        except KeyError:
-            raise ScenarioError(f"{where}: [bus.e2e.{name}]: no message {name!r} in the DBC") from None
+        m = messages.get(name)
+        if m is None:
+            raise ScenarioError(f"{where}: [bus.e2e.{name}]: no message {name!r} in the DBC")
         try:
             specs[name] = e2e.spec_from_config(m, table, f"{where}: [bus.e2e.{name}]")
         except e2e.ConfigError as err:
@@ -188,11 +190,13 @@ def resolve_config(path, bsg_hil=None):
 
 
 def load_dbc(files):
-    """One cantools database of one or more DBC files (later files add their messages)."""
+    """One cantools database of one or more DBC files (later files add their messages), and
+    each file's own (cantools keeps one file's attribute definitions: the E2E attributes of the
+    others would be lost; :func:`e2e_specs` reads each file's)."""
     db = cantools.database.Database()
     for f in files:
         db.add_dbc_file(f)
-    return db
+    return db, [cantools.database.load_file(f) for f in files]
 
 
 def load_scenario(path, db, specs=None):
@@ -756,8 +760,8 @@ def main(argv=None):
     try:
         if a.config:
             files, tables = resolve_config(a.config, a.bsg_hil)
-            db = load_dbc(files)
-            specs = e2e_specs(db, tables, a.config)
+            db, per_file = load_dbc(files)
+            specs = e2e_specs(per_file, tables, a.config)
         else:
             db = cantools.database.load_file(a.dbc)
             specs = e2e_specs(db)
