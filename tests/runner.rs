@@ -468,7 +468,12 @@ fn the_process_starts_its_loop_at_the_start_time() {
     assert_eq!(o.start_ns, start);
     assert_eq!(o.task.timing.cycles + o.task.timing.missed_deadlines, 10);
     assert!(o.node.0[0] >= start, "no cycle before the start time");
-    assert!(o.node.0.windows(2).all(|w| w[1] - w[0] >= 1_000_000));
+    // No cycle before its deadline: the k-th cycle run is at or after start + k periods (its
+    // own deadline, or a later one if deadlines were missed). Two cycles may still be closer
+    // than a period when the first ran late on a busy host: absolute deadlines catch up.
+    for (k, &t) in o.node.0.iter().enumerate() {
+        assert!(t >= start + k as i64 * 2_000_000, "cycle {k} early: {:?}", o.node.0);
+    }
     let got = std::iter::from_fn(|| peer.try_recv().unwrap()).count();
     assert_eq!(
         got as u64, o.task.timing.cycles,
