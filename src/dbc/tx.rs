@@ -72,16 +72,14 @@ impl TxScheduler {
         })
     }
 
-    /// Bit `mi` set for each message (database index below 64) [`Self::due`] would return at
-    /// `t_s`; bits from 64 on are all set (such messages are not told apart).
-    pub fn due_mask(&self, t_s: f64, tol_s: f64) -> u64 {
-        let mut mask = 0u64;
+    /// Sets bit `mi` of `bits` (64 a word) for each message [`Self::due`] would return at
+    /// `t_s` (nothing changes).
+    pub fn mark_due(&self, t_s: f64, tol_s: f64, bits: &mut [u64]) {
         for s in &self.slots {
             if s.next_s <= t_s + tol_s {
-                mask |= if s.msg < 64 { 1 << s.msg } else { u64::MAX };
+                bits[s.msg / 64] |= 1 << (s.msg % 64);
             }
         }
-        mask
     }
 
     /// Index (into the database) of the first message due at `t_s`, advancing its deadline.

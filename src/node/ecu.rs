@@ -381,16 +381,17 @@ impl EcuNode {
             OpMode::Standby
         };
         let on = |b: bool| f64::from(u8::from(b));
-        let mut f = Fields::<8>::for_due(self.out.due_at(t_s));
-        f.value(r, R::EngineTorqueRequest, out.engine_torque_request_nm);
-        f.value(r, R::TorqueRequest, out.torque_request_nm);
+        let (f, db) = (&mut self.out, &self.db);
+        f.begin(t_s);
+        f.value(db, r, R::EngineTorqueRequest, out.engine_torque_request_nm);
+        f.value(db, r, R::TorqueRequest, out.torque_request_nm);
         // Every mode has a DBC code (checked when the map was resolved).
-        f.code(r, R::InverterMode, mode.code());
-        f.value(r, R::InverterEnable, on(out.inverter_enable));
-        f.value(r, R::SpeedLimit, self.speed_limit_rpm);
-        f.value(r, R::FuelEnable, on(out.fuel_enable));
-        f.value(r, R::IgnitionEnable, on(out.fuel_enable));
-        self.out.send_due(&self.db, t_s, f.as_slice(), bus);
+        f.code(db, r, R::InverterMode, mode.code());
+        f.value(db, r, R::InverterEnable, on(out.inverter_enable));
+        f.value(db, r, R::SpeedLimit, self.speed_limit_rpm);
+        f.value(db, r, R::FuelEnable, on(out.fuel_enable));
+        f.value(db, r, R::IgnitionEnable, on(out.fuel_enable));
+        f.send_due(t_s, bus);
         self.stats.tx = self.out.counts;
     }
 

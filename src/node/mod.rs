@@ -31,6 +31,7 @@ pub const TX_TOL_S: f64 = 1e-6;
 
 /// Clamps a value into a signal's range and rounds it to the raw grid, so a node never fails to
 /// encode a physical value that drifted a hair past a limit. Counted by the caller.
+#[inline]
 pub fn fit(db: &Database, r: Role, v: f64) -> (f64, bool) {
     let s = &db.messages[r.msg].signals[r.sig];
     if !v.is_finite() {
@@ -59,25 +60,11 @@ pub struct TxCounts {
     pub codes_unmapped: u64,
 }
 
-/// A fixed-capacity list of (signal, DBC value) to send, built in the cycle without allocation.
+/// A fixed-capacity list of (signal, DBC value) to send outside the schedule
+/// ([`Outbox::send_now`]), built without allocation.
 pub struct Fields<const N: usize> {
     items: [(Role, f64); N],
     n: usize,
-    due: Due,
-}
-
-/// The messages due now, for [`Fields::for_due`]: values of the others are not worked out.
-#[derive(Debug, Clone, Copy)]
-pub struct Due(u64);
-
-impl Due {
-    /// Every message.
-    pub const ALL: Due = Due(u64::MAX);
-
-    /// Whether message `mi` is in the set (indices from 64 on always are).
-    pub fn contains(self, mi: usize) -> bool {
-        mi >= 64 || self.0 & (1 << mi) != 0
-    }
 }
 
 impl<const N: usize> Default for Fields<N> {
@@ -85,30 +72,21 @@ impl<const N: usize> Default for Fields<N> {
         Fields {
             items: [(Role { msg: 0, sig: 0 }, 0.0); N],
             n: 0,
-            due: Due::ALL,
         }
     }
 }
 
 impl<const N: usize> Fields<N> {
-    /// A list that keeps only the fields of messages in `due` (the rest would not be sent).
-    pub fn for_due(due: Due) -> Self {
-        Fields {
-            due,
-            ..Self::default()
-        }
-    }
-
     /// A bench value for a role, converted to the DBC's units (nothing for an absent role).
     pub fn value(&mut self, roles: &Resolved, r: RoleId, bench: f64) {
-        if let Some(b) = roles.get(r).filter(|b| self.due.contains(b.at.msg)) {
+        if let Some(b) = roles.get(r) {
             self.put(b.at, b.to_dbc(bench));
         }
     }
 
     /// A bench code for a role, as the DBC's code; false if the DBC has none for it.
     pub fn code(&mut self, roles: &Resolved, r: RoleId, bench: u8) -> bool {
-        match roles.get(r).filter(|b| self.due.contains(b.at.msg)) {
+        match roles.get(r) {
             Some(b) => match b.encode_code(bench) {
                 Some(v) => {
                     self.put(b.at, v);
@@ -165,9 +143,15 @@ pub fn usable(mon: &Monitor, roles: &Resolved, r: RoleId, t_s: f64, absent_is: b
 
 /// A node's transmit side: the DBC schedule, the values of its messages and one frame buffer,
 /// all allocated at start-up.
+///
+/// A cycle: [`Outbox::begin`] finds the messages due, [`Outbox::value`] and [`Outbox::code`]
+/// write the roles' values into those (the values of messages not due are not worked out),
+/// [`Outbox::send_due`] sends them.
 pub struct Outbox {
     tx: TxScheduler,
     values: Vec<Vec<f64>>,
+    /// The messages due this cycle, a bit each (database index).
+    due: Vec<u64>,
     frame: Frame,
     tol_s: f64,
     /// The shared clock's reading at t = 0, ms (authenticated messages' freshness).
@@ -187,6 +171,7 @@ impl Outbox {
                 .iter()
                 .map(|m| vec![0.0; m.signals.len()])
                 .collect(),
+            due: vec![0; db.messages.len().div_ceil(64)],
             frame: Frame::new(0, false, &[]),
             tol_s,
             clock_origin_ms: 0.0,
@@ -199,22 +184,53 @@ impl Outbox {
         self.clock_origin_ms = ms;
     }
 
-    /// The messages [`Self::send_due`] would send at `t_s` (nothing changes).
-    pub fn due_at(&self, t_s: f64) -> Due {
-        Due(self.tx.due_mask(t_s, self.tol_s))
+    /// Starts a cycle at `t_s`: notes the messages [`Self::send_due`] will send (nothing is
+    /// sent or advanced yet).
+    pub fn begin(&mut self, t_s: f64) {
+        self.due.fill(0);
+        self.tx.mark_due(t_s, self.tol_s, &mut self.due);
     }
 
-    /// Sends every message due at `t_s`, with `fields` written into the messages holding them
-    /// (clamped into range and counted if need be).
-    pub fn send_due(&mut self, db: &Database, t_s: f64, fields: &[(Role, f64)], bus: &mut dyn Bus) {
-        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
-            for &(role, v) in fields {
-                if role.msg == mi {
-                    let (v, clamped) = fit(db, role, v);
-                    self.counts.values_clamped += u64::from(clamped);
-                    self.values[mi][role.sig] = v;
+    #[inline]
+    fn is_due(&self, mi: usize) -> bool {
+        self.due[mi / 64] & (1 << (mi % 64)) != 0
+    }
+
+    /// A bench value for a role, in the DBC's units, into its message if that is due (clamped
+    /// into the signal's range and counted if need be); nothing for an absent role.
+    #[inline]
+    pub fn value(&mut self, db: &Database, roles: &Resolved, r: RoleId, bench: f64) {
+        if let Some(b) = roles.get(r).filter(|b| self.is_due(b.at.msg)) {
+            self.store(db, b.at, b.to_dbc(bench));
+        }
+    }
+
+    /// A bench code for a role, as the DBC's code, into its message if that is due; false if
+    /// the DBC has no code for it (the last value sent stays).
+    #[inline]
+    pub fn code(&mut self, db: &Database, roles: &Resolved, r: RoleId, bench: u8) -> bool {
+        match roles.get(r).filter(|b| self.is_due(b.at.msg)) {
+            Some(b) => match b.encode_code(bench) {
+                Some(v) => {
+                    self.store(db, b.at, v);
+                    true
                 }
-            }
+                None => false,
+            },
+            None => true,
+        }
+    }
+
+    #[inline]
+    fn store(&mut self, db: &Database, at: Role, v: f64) {
+        let (v, clamped) = fit(db, at, v);
+        self.counts.values_clamped += u64::from(clamped);
+        self.values[at.msg][at.sig] = v;
+    }
+
+    /// Sends every message due at `t_s` (as [`Self::begin`] found them), with the values set.
+    pub fn send_due(&mut self, t_s: f64, bus: &mut dyn Bus) {
+        while let Some(mi) = self.tx.due(t_s, self.tol_s) {
             self.send(mi, t_s, bus);
         }
     }

@@ -18,7 +18,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::safety::{InverterSm, InverterState, InverterView, OpMode};
-use super::{read, read_code, usable, Fields, Outbox, Resolved, RoleId, TxCounts};
+use super::{read, read_code, usable, Outbox, Resolved, RoleId, TxCounts};
 use crate::bus::Bus;
 use crate::dbc::monitor::MonitorConfig;
 use crate::dbc::monitor::{MessageReport, Monitor};
@@ -221,31 +221,32 @@ impl PlantNode {
         // Engine torque as an engine ECU reports it: the mean brake torque (indicated less
         // friction), not the crank-angle pulsation.
         let brake_nm = o.engine_indicated_nm - self.plant.engine().friction_nm(o.omega_ice_rad_s);
-        let mut f = Fields::<24>::for_due(self.out.due_at(t_s));
-        f.value(r, R::BsgSpeed, rpm(o.reported_bsg_speed_rad_s));
-        f.value(r, R::BsgTorque, o.bsg_torque_nm);
-        let mut mapped = f.code(r, R::InverterState, self.state.code());
-        f.value(r, R::InverterFaults, self.fault_bits);
-        f.value(r, R::TorqueAvailable, o.torque_limit_nm);
-        f.value(r, R::DcVoltage, dc_v);
-        f.value(r, R::DcCurrent, i_dc);
-        f.value(r, R::CrankSpeed, rpm(o.omega_ice_rad_s));
-        mapped &= f.code(r, R::EngineState, o.engine_state.code());
-        f.value(r, R::EngineTorque, brake_nm);
-        f.value(r, R::VehicleSpeed, veh.speed_kmh);
-        f.value(r, R::Gear, f64::from(veh.gear));
-        f.value(r, R::ClutchState, f64::from(veh.clutch));
-        f.value(r, R::BatterySoc, 100.0 * veh.soc);
+        let (f, db) = (&mut self.out, &self.db);
+        f.begin(t_s);
+        f.value(db, r, R::BsgSpeed, rpm(o.reported_bsg_speed_rad_s));
+        f.value(db, r, R::BsgTorque, o.bsg_torque_nm);
+        let mut mapped = f.code(db, r, R::InverterState, self.state.code());
+        f.value(db, r, R::InverterFaults, self.fault_bits);
+        f.value(db, r, R::TorqueAvailable, o.torque_limit_nm);
+        f.value(db, r, R::DcVoltage, dc_v);
+        f.value(db, r, R::DcCurrent, i_dc);
+        f.value(db, r, R::CrankSpeed, rpm(o.omega_ice_rad_s));
+        mapped &= f.code(db, r, R::EngineState, o.engine_state.code());
+        f.value(db, r, R::EngineTorque, brake_nm);
+        f.value(db, r, R::VehicleSpeed, veh.speed_kmh);
+        f.value(db, r, R::Gear, f64::from(veh.gear));
+        f.value(db, r, R::ClutchState, f64::from(veh.clutch));
+        f.value(db, r, R::BatterySoc, 100.0 * veh.soc);
         let v_batt = if o.vehicle.is_some() {
             veh.battery_v
         } else {
             o.dc_link_v
         };
-        f.value(r, R::BatteryVoltage, v_batt);
-        f.value(r, R::AccelPedal, 100.0 * veh.pedal);
-        f.value(r, R::BrakePedal, f64::from(u8::from(veh.brake)));
-        self.out.counts.codes_unmapped += u64::from(!mapped);
-        self.out.send_due(&self.db, t_s, f.as_slice(), bus);
+        f.value(db, r, R::BatteryVoltage, v_batt);
+        f.value(db, r, R::AccelPedal, 100.0 * veh.pedal);
+        f.value(db, r, R::BrakePedal, f64::from(u8::from(veh.brake)));
+        f.counts.codes_unmapped += u64::from(!mapped);
+        f.send_due(t_s, bus);
         self.stats.tx = self.out.counts;
     }
 
