@@ -472,7 +472,11 @@ fn the_process_starts_its_loop_at_the_start_time() {
     // own deadline, or a later one if deadlines were missed). Two cycles may still be closer
     // than a period when the first ran late on a busy host: absolute deadlines catch up.
     for (k, &t) in o.node.0.iter().enumerate() {
-        assert!(t >= start + k as i64 * 2_000_000, "cycle {k} early: {:?}", o.node.0);
+        assert!(
+            t >= start + k as i64 * 2_000_000,
+            "cycle {k} early: {:?}",
+            o.node.0
+        );
     }
     let got = std::iter::from_fn(|| peer.try_recv().unwrap()).count();
     assert_eq!(

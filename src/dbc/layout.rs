@@ -32,6 +32,11 @@ struct Packed {
     /// The accepted range with its tolerance (`SignalDef::accept`).
     lo: f64,
     hi: f64,
+    /// Factor 1 and offset 0: the value is its raw count (no division).
+    unit: bool,
+    /// The raw counts the bits hold, as floats: `[0, 2^n − 1]` or `[−2^(n−1), 2^(n−1) − 1]`.
+    raw_lo: f64,
+    raw_hi: f64,
 }
 
 impl Packed {
@@ -40,6 +45,13 @@ impl Packed {
             ValueKind::Unsigned => None,
             ValueKind::Signed => Some(64 - s.size),
             ValueKind::Float32 | ValueKind::Float64 => return None,
+        };
+        let (raw_lo, raw_hi) = match sext {
+            None => (0.0, codec::mask(s.size) as f64),
+            Some(_) => {
+                let lim = (1u64 << (s.size - 1)) as f64;
+                (-lim, lim - 1.0)
+            }
         };
         Some(Packed {
             shift: codec::fast_shift(s),
@@ -50,6 +62,34 @@ impl Packed {
             offset: s.offset,
             lo: s.accept.0,
             hi: s.accept.1,
+            unit: s.factor == 1.0 && s.offset == 0.0,
+            raw_lo,
+            raw_hi,
+        })
+    }
+
+    /// What [`codec::physical_to_raw`] gives for a value it accepts (the same arithmetic);
+    /// None where it would refuse (not finite, out of range, not fitting the bits), for the
+    /// general function to name the error.
+    #[inline]
+    fn raw_of(&self, v: f64) -> Option<u64> {
+        // NaN fails both comparisons; ±∞ is outside any finite range, and with no range the
+        // rounded count is outside the bits.
+        if !(v >= self.lo && v <= self.hi) || !v.is_finite() {
+            return None;
+        }
+        let scaled = if self.unit {
+            v + 0.0
+        } else {
+            (v - self.offset) / self.factor
+        };
+        let r = codec::round_half_away(scaled);
+        if !(r >= self.raw_lo && r <= self.raw_hi) {
+            return None;
+        }
+        Some(match self.sext {
+            None => r as u64,
+            Some(_) => (r as i64) as u64 & self.mask,
         })
     }
 
@@ -173,7 +213,10 @@ impl Layout {
             let raw = match *c {
                 Some((b, r)) if b == bits => r,
                 _ => {
-                    let r = codec::physical_to_raw(&m.signals[i], i, v)?;
+                    let r = match p.raw_of(v) {
+                        Some(r) => r,
+                        None => codec::physical_to_raw(&m.signals[i], i, v)?,
+                    };
                     *c = Some((bits, r));
                     r
                 }
@@ -344,8 +387,9 @@ mod tests {
     }
 
     /// Encoding with the cache and protecting give the general functions' bytes and errors,
-    /// frame after frame, with values from each signal's range and beyond, NaN now and then, and
-    /// every counter value.
+    /// frame after frame, with values from each signal's range and beyond, NaN and infinities
+    /// now and then, ties half a step between raw counts, the range's and the tolerance's ends,
+    /// and every counter value.
     #[test]
     fn transmit_side_is_the_general_one() {
         let mut rng = Rng(0x2545_f491_4f6c_dd1d);
@@ -363,6 +407,14 @@ mod tests {
                         f64::NAN
                     } else if u < 0.66 {
                         s.max + (s.max - s.min).abs() * 0.5 + 1.0
+                    } else if u < 0.70 {
+                        // Half a step between two raw counts: the rounding's tie.
+                        let k = (rng.unit() * 200.0).floor() - 100.0;
+                        s.offset + (k + 0.5) * s.factor
+                    } else if u < 0.72 {
+                        [f64::INFINITY, f64::NEG_INFINITY, 1e300, -1e300][(rng.next() % 4) as usize]
+                    } else if u < 0.74 {
+                        [s.min, s.max, s.accept.0, s.accept.1][(rng.next() % 4) as usize]
                     } else {
                         s.min + (s.max - s.min) * rng.unit()
                     };
