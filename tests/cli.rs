@@ -851,3 +851,36 @@ fn an_autosar_profile_2_counter_is_4_bits() {
         &["bus.e2e.P2.counter", "profile 2's counter is 4 bits"],
     );
 }
+
+/// `dbc encode` writes the counter as given, so a value the scheme never sends (profile 1
+/// counts 0..14) is refused, naming the signal and the range, instead of becoming 0; 14 encodes.
+#[test]
+fn dbc_encode_refuses_a_counter_its_scheme_never_sends() {
+    fails_with_2(
+        &[
+            "dbc",
+            "encode",
+            "--config",
+            "tests/dbc/e2e_schemes.toml",
+            "P1",
+            "Cnt=15",
+        ],
+        &["P1.Cnt: 15 is no counter value", "(0..14)"],
+    );
+    let out = bin()
+        .args([
+            "dbc",
+            "encode",
+            "--config",
+            "tests/dbc/e2e_schemes.toml",
+            "P1",
+            "Cnt=14",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

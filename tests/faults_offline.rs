@@ -338,6 +338,52 @@ fn a_tolerated_counter_skip_is_the_drops_detection() {
     );
 }
 
+/// A random injector faster than the wire fills its own transmit queue: the frames refused
+/// there are its own loss, not that of a flood that ended 270 ms before (which the account
+/// then called undetected, a disagreement: campaign seed 7175378487675750394 of
+/// `config/vendor-inverter.toml`, its flood losing nothing).
+#[test]
+fn an_injectors_own_full_queue_is_its_own_loss() {
+    let s = Scenario::load(Path::new("config/vendor-inverter.toml"), &[]).unwrap();
+    let db = s.load_dbc().unwrap();
+    let text = "[bus]\nbitrate = 500000\n\
+                [[fault]]\nkind = \"flood\"\nat_s = 0.314\nduration_s = 0.002\nid = 59\ndlc = 6\nload = 0.3927\nseed = 1015708751\n\
+                [[fault]]\nkind = \"random\"\nat_s = 0.5762\ndirection = \"to_b\"\nduration_s = 0.0109\nids = \"unused\"\nrate_hz = 1622.0\nseed = 271893293\n";
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let (r, fr) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let fr = fr.unwrap();
+    let full: Vec<Option<usize>> = fr
+        .log
+        .entries
+        .iter()
+        .filter_map(|e| match *e {
+            Entry::Event {
+                fault,
+                what: "queue_full",
+                ..
+            } => Some(fault),
+            _ => None,
+        })
+        .collect();
+    assert!(!full.is_empty(), "the injector's queue overflows");
+    assert!(full.iter().all(|&f| f == Some(1)), "{full:?}");
+    let a = account(
+        &db,
+        &sc,
+        &fr.log,
+        &fr.verdicts,
+        r.summary.simulated_s,
+        s.bus.monitor.sync_frames,
+    );
+    assert!(a.ok(), "{:?}", a.problems());
+    assert_eq!((a.faults[0].lost, a.faults[1].lost), (0, full.len() as u64));
+    assert!(
+        a.faults[0].undetected_because.is_some(),
+        "{:?}",
+        a.faults[0]
+    );
+}
+
 #[test]
 fn a_run_repeats_exactly_from_its_seed() {
     let (s, db) = scenario(&[]);

@@ -108,10 +108,10 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         &|o: &Outcome| {
             save(o);
             eprintln!(
-                "bsg-hil: campaign: scenario seed {} disagrees: {}\n  reproduce: bsg-hil campaign {scenario} --scenario-seed {}  (file: {})",
+                "bsg-hil: campaign: scenario seed {} disagrees: {}\n  reproduce: {}  (file: {})",
                 o.seed,
                 o.problems.join("; "),
-                o.seed,
+                reproduce(&scenario, o.seed, &a.set, a.max_faults),
                 dir.join(format!("seed-{}.toml", o.seed)).display()
             );
         },
@@ -217,4 +217,51 @@ pub fn write_fault_run(
         out!("  fault account: {p}")?;
     }
     Ok(())
+}
+
+/// The command that runs scenario `seed` again: the scenario seed, and whatever else its
+/// scenario depends on (the `--set` overrides, `--max-faults`), quoted for a POSIX shell.
+fn reproduce(scenario: &str, seed: u64, set: &[String], max_faults: usize) -> String {
+    let quote = |x: &str| {
+        if !x.is_empty()
+            && x.chars()
+                .all(|c| c.is_ascii_alphanumeric() || "._-=/:+,".contains(c))
+        {
+            x.to_string()
+        } else {
+            format!("'{}'", x.replace('\'', "'\\''"))
+        }
+    };
+    let mut cmd = format!(
+        "bsg-hil campaign {} --scenario-seed {seed}",
+        quote(scenario)
+    );
+    for x in set {
+        cmd.push_str(&format!(" --set {}", quote(x)));
+    }
+    if max_faults != 2 {
+        cmd.push_str(&format!(" --max-faults {max_faults}"));
+    }
+    cmd
+}
+
+#[cfg(test)]
+mod tests {
+    /// The printed command carries the overrides the seed's scenario ran under, quoted.
+    #[test]
+    fn the_reproduce_command_carries_the_overrides() {
+        let sets = [
+            "bus.monitor.max_delta_counter=3".to_string(),
+            "scenario.name=it's mine".to_string(),
+        ];
+        assert_eq!(
+            super::reproduce("config/x.toml", 7, &sets, 3),
+            "bsg-hil campaign config/x.toml --scenario-seed 7 --set bus.monitor.max_delta_counter=3 \
+             --set 'scenario.name=it'\\''s mine' --max-faults 3"
+        );
+        assert_eq!(
+            super::reproduce("a b.toml", 1, &[], 2),
+            "bsg-hil campaign 'a b.toml' --scenario-seed 1"
+        );
+    }
 }

@@ -487,6 +487,18 @@ pub fn encode(
     codec::encode(m, &vals, &mut data).map_err(|e| UsageError(describe(m, e)))?;
     if !raw && m.e2e.scheme != e2e::Scheme::None {
         let counter = m.counter.map_or(0, |i| vals[i] as u8);
+        let modulus = e2e::counter_modulus(m);
+        if let Some(ci) = m.counter.filter(|_| u16::from(counter) >= modulus) {
+            // Profile 1 counts 0..14: a 15 would be written as 0, not "as given".
+            return Err(UsageError(format!(
+                "{}.{}: {counter} is no counter value of {}'s scheme (0..{}); --raw writes it as given",
+                m.name,
+                m.signals[ci].name,
+                m.name,
+                modulus - 1
+            ))
+            .into());
+        }
         e2e::protect(m, &mut data, counter);
     }
     let f = Frame::new(m.id, m.extended, &data[..m.size]);

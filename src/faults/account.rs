@@ -44,7 +44,8 @@ pub struct FaultAccount {
     pub detected: u64,
     /// Frames it made or changed that reached the receiver.
     pub delivered: u64,
-    /// Frames of the nodes lost to full transmit queues while it flooded the wire.
+    /// Frames lost to full transmit queues on its account: the nodes' while it flooded the
+    /// wire, or its own injected frames (an injector faster than the wire).
     pub lost: u64,
     /// Frames it made or changed that the receiver accepted.
     pub accepted: u64,
@@ -523,6 +524,10 @@ pub fn account(
             }
             // A flood that delayed frames but lost none nor made one late.
             Kind::Flood { .. } if a.lost == 0 => Some("the frames it delayed still arrived in time"),
+            // An injector whose every frame its own full queue refused: nothing reached a node.
+            _ if f.kind.is_injector() && a.lost > 0 && a.delivered == 0 => {
+                Some("every frame it sent was lost to its own full transmit queue")
+            }
             _ if touched.is_empty() => Some("it touched no message"),
             _ if unguarded => Some("the message has neither counter nor timeout"),
             _ if near_end => Some("its last event was within a timeout of the end of the run"),

@@ -422,13 +422,18 @@ impl State {
                 (to, frame, tag, t),
             ) {
                 let msg = self.db.by_id(frame.id, frame.extended).map(|m| m.0);
-                // The flood that filled the queue: the one running, else the last one before.
-                let cause = self
-                    .floods
-                    .iter()
-                    .filter(|&&(_, a, _)| a <= t)
-                    .max_by_key(|&&(_, a, b)| (b >= t, a))
-                    .map(|f| f.0);
+                // A fault's own frame (its tester's queue was full: an injector faster than
+                // the wire) is that fault's loss, no node's. A node's frame: the flood that
+                // filled the queue, the one running, else the last one before.
+                let cause = if node >= 2 {
+                    Some(node - 2)
+                } else {
+                    self.floods
+                        .iter()
+                        .filter(|&&(_, a, _)| a <= t)
+                        .max_by_key(|&&(_, a, b)| (b >= t, a))
+                        .map(|f| f.0)
+                };
                 self.event(t, cause, "queue_full", to, msg);
             }
             return;

@@ -166,6 +166,8 @@ def test_with_a_vendor_config_the_gateway_writes_the_vendors_e2e(bsg_hil, root, 
         '[[fault]]\nkind = "override"\nmessage = "MCU_Command"\nsignal = "MCU_TrqCmd"\nvalue = 42\nat_s = 0.1\ncount = 2\n'
         '[[fault]]\nkind = "counter_jump"\nmessage = "MCU_Command"\njump = 3\nat_s = 0.25\n'
         '[[fault]]\nkind = "bad_crc"\nmessage = "MCU_Command"\nat_s = 0.4\n'
+        # An override of the counter itself: that counter, the checksum made valid over it.
+        '[[fault]]\nkind = "override"\nmessage = "MCU_Command"\nsignal = "MCU_AliveCnt"\nvalue = 3\nat_s = 0.5\n'
     )
     rc, got, events = run_gateway(root, tmp_path, "vendor", scenario, sent, duration_s=1.5,
                                   source=["--config", "config/vendor-inverter.toml", "--bsg-hil", str(bsg_hil)])
@@ -179,7 +181,7 @@ def test_with_a_vendor_config_the_gateway_writes_the_vendors_e2e(bsg_hil, root, 
     by_kind = {}
     for ev in events:
         by_kind.setdefault(ev["kind"], []).append(ev)
-    assert [len(by_kind.get(k, [])) for k in ("override", "counter_jump", "bad_crc")] == [2, 1, 1], events
+    assert [len(by_kind.get(k, [])) for k in ("override", "counter_jump", "bad_crc")] == [3, 1, 1], events
     changed = []
     for k, ((_, want), m, d) in enumerate(zip(sent, got, dec)):
         if bytes(m.data) == bytes(want.data):
@@ -189,11 +191,13 @@ def test_with_a_vendor_config_the_gateway_writes_the_vendors_e2e(bsg_hil, root, 
         sig = d["signals"]
         if sig["MCU_TrqCmd"] == 42:
             assert d["e2e_crc_ok"] and sig["MCU_AliveCnt"] == k % 16, (k, d)
+        elif d["e2e_crc_ok"] and sig["MCU_AliveCnt"] == 3 and k > 20:
+            assert sig["MCU_TrqCmd"] == k, (k, d)
         elif sig["MCU_AliveCnt"] == (k + 3) % 16:
             assert d["e2e_crc_ok"] and sig["MCU_TrqCmd"] == k, (k, d)
         else:
             assert not d["e2e_crc_ok"] and sig["MCU_TrqCmd"] == k and sig["MCU_AliveCnt"] == k % 16, (k, d)
-    assert len(changed) == 4, changed
+    assert len(changed) == 5, changed
 
 
 class Peer:

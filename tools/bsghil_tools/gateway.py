@@ -472,9 +472,10 @@ class Gateway:
                 st = self.state[i]
                 v = f["value"] if k == "override" else st.setdefault("value", values[f["signal"]])
                 values[f["signal"]] = v
-                counter = self.counter_of(m, data)
                 data = bytearray(m.encode(values, scaling=True, strict=False))
-                data = self.reprotect(m, data, counter)
+                # The counter as the frame now carries it (its own, or the value given when the
+                # override is of the counter signal), the checksum recomputed over it.
+                data = self.reprotect(m, data, self.counter_of(m, data))
                 self.record(i, k, name, frame.arbitration_id, signal=f["signal"], value=v)
             elif k == "dlc":
                 n = f["dlc"]
