@@ -75,7 +75,7 @@ impl Packed {
     fn raw_of(&self, v: f64) -> Option<u64> {
         // NaN fails both comparisons; ±∞ is outside any finite range, and with no range the
         // rounded count is outside the bits.
-        if !(v >= self.lo && v <= self.hi) || !v.is_finite() {
+        if !(v >= self.lo && v <= self.hi && v.is_finite()) {
             return None;
         }
         let scaled = if self.unit {
