@@ -723,12 +723,15 @@ impl State {
                 };
                 if m.counter.is_some() || e2e::crc_byte(m).is_some() {
                     let last = self.counters.get(&(dir, mi)).copied().unwrap_or(0);
-                    let c = if mode == InjectE2e::WrongCounter {
-                        last + 7
-                    } else {
-                        last + 1
+                    let modulus = u64::from(e2e::counter_modulus(m));
+                    // A wrong counter: 7 ahead; on a 1-bit counter, where 7 ahead is the next
+                    // one, the last again (a repeat).
+                    let c = match mode {
+                        InjectE2e::WrongCounter if modulus <= 2 => last,
+                        InjectE2e::WrongCounter => last + 7,
+                        _ => last + 1,
                     };
-                    let c = c % u64::from(e2e::counter_modulus(m));
+                    let c = c % modulus;
                     e2e::protect(m, &mut fr.data[..m.size], c as u8);
                     if mode == InjectE2e::BadCrc {
                         if let Some(cb) = e2e::crc_byte(m) {

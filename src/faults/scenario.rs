@@ -87,7 +87,7 @@ pub enum InjectE2e {
     Valid,
     /// The next counter, the checksum xor 0x5A.
     BadCrc,
-    /// The counter 7 ahead, a valid checksum.
+    /// The counter 7 ahead (a 1-bit counter: the last one again), a valid checksum.
     WrongCounter,
 }
 

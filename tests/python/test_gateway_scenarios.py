@@ -19,7 +19,7 @@ import can
 import cantools
 import pytest
 
-from bsghil_tools import gateway
+from bsghil_tools import e2e, gateway
 
 DBC = "dbc/bsg_p0.dbc"
 
@@ -311,3 +311,32 @@ def test_corrupt_reorder_and_replay_do_what_they_say(root, tmp_path):
     replays = [e for e in ev if e["kind"] == "replay"]
     assert len(replays) == 2 and all(bytes.fromhex(e["data"]) == sent[0] for e in replays)
     assert sum(bytes(m.data) == sent[0] for m in got) == 3
+
+
+def test_a_wrong_counter_inject_is_never_the_next_counter(root, tmp_path):
+    """e2e = "wrong_counter": 7 ahead of the last counter seen; on a 1-bit counter 7 ahead is
+    the next value (a valid frame), so there the last one again (a repeat, which a receiver
+    rejects)."""
+    db, per_file = gateway.load_dbc([root / "dbc/examples/acme_bsg48_mcu.dbc"])
+    tables = {"MCU_Status1": {"scheme": "counter", "counter": "MCU_FltFlag"},
+              "MCU_Command": {"scheme": "xor", "counter": "MCU_AliveCnt", "checksum": "MCU_Chks", "init": 255,
+                              "bytes": [0, 7]}}
+    specs = gateway.e2e_specs(per_file, tables, "x.toml")
+    faults = [{"kind": "inject", "message": "MCU_Status1", "at_s": 0.1, "e2e": "wrong_counter", "direction": "to_a"},
+              {"kind": "inject", "message": "MCU_Command", "at_s": 0.1, "e2e": "wrong_counter"}]
+    with open(tmp_path / "log.jsonl", "w") as log:
+        gw = gateway.Gateway("wc-a", "wc-b", db, faults, log, interface="virtual", specs=specs)
+        try:
+            for last in (0, 1):
+                gw.counters[("b_to_a", "MCU_Status1")] = last
+                frame, _ = gw.inject_frame(0, faults[0], db.get_message_by_name("MCU_Status1"))
+                assert gw.counter_of(db.get_message_by_name("MCU_Status1"), bytearray(frame.data)) == last
+            for last in (0, 9, 15):
+                gw.counters[("a_to_b", "MCU_Command")] = last
+                m = db.get_message_by_name("MCU_Command")
+                frame, _ = gw.inject_frame(1, faults[1], m)
+                assert gw.counter_of(m, bytearray(frame.data)) == (last + 7) % 16
+                assert e2e.frame_crc(specs["MCU_Command"], bytes(frame.data)) == frame.data[7]
+        finally:
+            for b in gw.bus.values():
+                b.shutdown()

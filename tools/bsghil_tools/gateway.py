@@ -586,7 +586,9 @@ class Gateway:
         last = self.counters.get((direction, m.name), 0)
         mode = f.get("e2e", "valid")
         if self.specs[m.name] is not None:
-            counter = (last + 1 if mode != "wrong_counter" else last + 7) % self.modulus(m)
+            n = self.modulus(m)
+            # A wrong counter: 7 ahead; on a 1-bit counter (7 ahead is the next one) the last again.
+            counter = (last + 1 if mode != "wrong_counter" else last + 7 if n > 2 else last) % n
             data = self.reprotect(m, data, counter)
             if mode == "bad_crc":
                 data[self.specs[m.name].crc_byte] ^= 0x5A
