@@ -87,7 +87,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         }
         anyhow::bail!("scenario seed {sd} disagrees");
     }
-    let jobs = crate::cli::jobs_or_cores(a.jobs);
+    let jobs = crate::cli::jobs_or_cores(a.jobs)?;
     let scenario = a.scenario.display().to_string();
     let shard = match &a.shard {
         Some(x) => bsg_hil::sweep::grid::Shard::parse(x).map_err(|e| UsageError(e.to_string()))?,

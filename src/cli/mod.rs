@@ -119,9 +119,15 @@ enum Cmd {
 
 /// `bsg-hil keygen FILE`: a new AES-128 key from the kernel's random source, mode 600.
 /// Worker threads for `--jobs`: the given number (at least 1), by default one per core.
-fn jobs_or_cores(jobs: Option<usize>) -> usize {
-    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1)
+/// `--jobs`, or every core; 0 is refused (it would run nothing, or quietly one thread).
+fn jobs_or_cores(jobs: Option<usize>) -> Result<usize, UsageError> {
+    match jobs {
+        Some(0) => Err(UsageError(
+            "--jobs 0: give 1 or more threads (default: every core)".into(),
+        )),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
 }
 
 fn keygen(file: &std::path::Path) -> anyhow::Result<()> {

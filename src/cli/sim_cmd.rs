@@ -221,7 +221,7 @@ pub fn fmt_opt(v: Option<f64>) -> String {
 
 fn print_summary(s: &sim::Summary, dir: &Path) -> std::io::Result<()> {
     out!(
-        "{} [{}]: Kc {:.3} N m s/rad, Tc {:.2} ms, T_sigma {:.3} ms, stable at cycle: {} (|z|max {:.3}); t_750rpm {} s; belt vibration (4-40 Hz) start {} N m, after release {} N m; inverter above the belt band {} N m, saturated {:.0} % of the start; idle held: {}; real-time factor {:.0}x",
+        "{} [{}]: Kc {:.3} N m s/rad, Tc {:.2} ms, T_sigma {:.3} ms, stable at cycle: {} (|z|max {:.3}); t_750rpm {}; belt vibration (4-40 Hz) start {} N m, after release {} N m; inverter above the belt band {} N m, saturated {:.0} % of the start; idle held: {}; real-time factor {:.0}x",
         s.scenario,
         s.tuning.kind.as_str(),
         s.tuning.kc_nms_rad,
@@ -229,7 +229,8 @@ fn print_summary(s: &sim::Summary, dir: &Path) -> std::io::Result<()> {
         s.tuning.t_sigma_s * 1e3,
         s.tuning.discrete_stable,
         s.tuning.discrete_max_root,
-        s.t_750rpm_s.map_or("never".into(), |t| format!("{t:.3}")),
+        s.t_750rpm_s
+            .map_or("never reached".into(), |t| format!("{t:.3} s")),
         fmt_opt(s.start_vibration_nm),
         fmt_opt(s.residual_vibration_nm),
         fmt_opt(s.vibration.bsg_torque_above_band_nm.get("start").copied()),

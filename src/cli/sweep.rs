@@ -98,7 +98,7 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
                 Some(s) => Shard::parse(s).map_err(|e| UsageError(e.to_string()))?,
                 None => Shard::ALL,
             };
-            let jobs = crate::cli::jobs_or_cores(a.jobs);
+            let jobs = crate::cli::jobs_or_cores(a.jobs)?;
             let spec = sweep::SweepSpec {
                 scenario,
                 base_set: a.set,

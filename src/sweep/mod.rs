@@ -45,6 +45,17 @@ pub enum SweepError {
         /// What is wrong.
         msg: String,
     },
+    /// A point's faults ran but the run is void (a fault certain to act never did, a replay
+    /// captured nothing), as `sim --faults` ends with exit 1.
+    #[error("point {index} ({set}): {msg}")]
+    Void {
+        /// The point.
+        index: usize,
+        /// Its parameters.
+        set: String,
+        /// Why.
+        msg: String,
+    },
     /// The worker threads could not be started.
     #[error("cannot start the worker threads: {0}")]
     Threads(String),
@@ -66,7 +77,7 @@ impl SweepError {
         match self {
             SweepError::Config { .. } | SweepError::Faults { .. } => true,
             SweepError::Run { err, .. } => err.is_input_error(),
-            SweepError::Threads(_) => false,
+            SweepError::Threads(_) | SweepError::Void { .. } => false,
         }
     }
 }
@@ -91,6 +102,8 @@ struct Prepared {
     index: usize,
     params: Vec<(String, String)>,
     set: Vec<String>,
+    /// Every parameter as `key=value`, the faults file too (for errors).
+    shown: String,
     scenario: Scenario,
     faults: Option<(crate::dbc::Database, crate::faults::FaultScenario)>,
 }
@@ -115,10 +128,10 @@ fn faults_path(spec: &SweepSpec, literal: &str) -> PathBuf {
 }
 
 /// Loads every point of the shard (refusing the first that does not load, before anything runs).
-fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, SweepError> {
+fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, Vec<SweepError>> {
     let n = spec.grid.len();
     let points: Vec<usize> = spec.shard.points(n).collect();
-    // In parallel (on the caller's pool); the error reported is the lowest point's.
+    // In parallel (on the caller's pool); every point's error is reported, in point order.
     let all: Vec<Result<Prepared, SweepError>> = points
         .par_iter()
         .map(|&index| {
@@ -160,13 +173,19 @@ fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, SweepError> {
             Ok(Prepared {
                 index,
                 params,
+                shown,
                 set: set_list(&spec.grid.point(index)),
                 scenario,
                 faults,
             })
         })
         .collect();
-    all.into_iter().collect()
+    let (ok, errs): (Vec<_>, Vec<_>) = all.into_iter().partition(Result::is_ok);
+    if errs.is_empty() {
+        Ok(ok.into_iter().filter_map(Result::ok).collect())
+    } else {
+        Err(errs.into_iter().filter_map(Result::err).collect())
+    }
 }
 
 fn run_point(p: &Prepared) -> Result<Row, SweepError> {
@@ -174,7 +193,7 @@ fn run_point(p: &Prepared) -> Result<Row, SweepError> {
     let (run, fr) = crate::sim::run_with_faults(s, s.ecu.tuning, p.faults.as_ref().map(|f| &f.1))
         .map_err(|err| SweepError::Run {
         index: p.index,
-        set: p.set.join(" "),
+        set: p.shown.clone(),
         err: Box::new(err),
     })?;
     let mut summary = results::flatten(&run.summary);
@@ -194,10 +213,22 @@ fn run_point(p: &Prepared) -> Result<Row, SweepError> {
         summary.insert("faults.missed".into(), n(a.missed.len() as u64));
         summary.insert("faults.undetected".into(), n(a.undetected.len() as u64));
         summary.insert("faults.accounted".into(), serde_json::Value::from(a.ok()));
-        if let Some(f) = &fr.log.failure {
-            return Err(SweepError::Faults {
+        // A fault certain to act that never did tests nothing: the point fails, as `sim
+        // --faults` does (say a file written for another DBC's messages).
+        if !a.inert.is_empty() {
+            return Err(SweepError::Void {
                 index: p.index,
-                set: p.set.join(" "),
+                set: p.shown.clone(),
+                msg: format!(
+                    "the fault scenario tests nothing here: {}",
+                    a.inert.join("; ")
+                ),
+            });
+        }
+        if let Some(f) = &fr.log.failure {
+            return Err(SweepError::Void {
+                index: p.index,
+                set: p.shown.clone(),
                 msg: format!("the fault scenario could not run as written, the run is void: {f}"),
             });
         }
@@ -229,7 +260,7 @@ pub fn run(spec: &SweepSpec, jobs: usize) -> Result<Outcome, Vec<SweepError>> {
         .num_threads(jobs)
         .build()
         .map_err(|e| vec![SweepError::Threads(e.to_string())])?;
-    let prepared = pool.install(|| prepare(spec)).map_err(|e| vec![e])?;
+    let prepared = pool.install(|| prepare(spec))?;
     let t0 = std::time::Instant::now();
     let rows: Vec<Result<Row, SweepError>> =
         pool.install(|| prepared.par_iter().map(run_point).collect());

@@ -230,16 +230,18 @@ pub fn merge(dirs: &[PathBuf], partial: bool) -> Result<Results, MergeError> {
                 msg: format!("not a sweep's results.json: {}: {}", e.path(), e.inner()),
             })?;
         if let Some((f0, r0)) = &first {
-            let what = if r.scenario != r0.scenario {
+            // Shards that both carry the scenario's fingerprint compare by it (the same file
+            // given as `../scen.toml` in one shard and by its absolute path in another is the
+            // same scenario); older shards by the path as given.
+            let fingerprints =
+                !r.scenario_fingerprint.is_empty() && !r0.scenario_fingerprint.is_empty();
+            let what = if !fingerprints && r.scenario != r0.scenario {
                 Some("the scenario")
             } else if r.base_set != r0.base_set {
                 Some("--set")
             } else if r.grid != r0.grid {
                 Some("the grid")
-            } else if !r.scenario_fingerprint.is_empty()
-                && !r0.scenario_fingerprint.is_empty()
-                && r.scenario_fingerprint != r0.scenario_fingerprint
-            {
+            } else if fingerprints && r.scenario_fingerprint != r0.scenario_fingerprint {
                 Some("the scenario's content")
             } else {
                 None

@@ -104,6 +104,17 @@ def test_shards_of_a_scenario_edited_between_them_are_refused(bsg_hil, root, tmp
     m = subprocess.run([str(bsg_hil), "sweep", "merge", str(tmp_path / "a1"), str(tmp_path / "a2"),
                         "--out", str(tmp_path / "ok")], cwd=root, capture_output=True, text=True)
     assert m.returncode == 0, m.stderr
+    # The same file named another way (relative to another working directory): the same
+    # scenario, merged.
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    p = subprocess.run([str(bsg_hil), "sweep", "../edited.toml", "--grid", str(grid), "--shard", "2/2", "--jobs", "1",
+                        "--out", str(tmp_path / "r2")], cwd=sub, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    m = subprocess.run([str(bsg_hil), "sweep", "merge", str(tmp_path / "a1"), str(tmp_path / "r2"),
+                        "--out", str(tmp_path / "ok2")], cwd=root, capture_output=True, text=True)
+    assert m.returncode == 0, m.stderr
+    assert (tmp_path / "ok2" / "results.csv").read_bytes() == (tmp_path / "ok" / "results.csv").read_bytes()
     sc.write_text(sc.read_text() + "[belt]\ndamping_n_s_m = 9.0\n")
     assert shard(2, tmp_path / "b2") != f1
     m = subprocess.run([str(bsg_hil), "sweep", "merge", str(tmp_path / "a1"), str(tmp_path / "b2"),
@@ -153,6 +164,28 @@ def test_bad_grids_and_points_stop_before_any_run(bsg_hil, root, tmp_path):
     p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", GRID, "--shard", "4/3"],
                        cwd=root, capture_output=True, text=True)
     assert p.returncode == 2 and "--shard 4/3" in p.stderr
+    # Every bad point is told and counted, not only the first.
+    g.write_text('[[axis]]\nkey = "belt.stiffness_n_m"\nvalues = [-1, 47520, -2]\n'
+                 '[[axis]]\nkey = "ecu.d2"\nvalues = [0.5, 0.4]\n')
+    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(g), "--out", str(tmp_path / "o")],
+                       cwd=root, capture_output=True, text=True)
+    assert p.returncode == 2 and "4 of the shard's 6 points failed" in p.stderr, p.stderr
+    assert p.stderr.count("bsg-hil: sweep: point") == 4, p.stderr
+    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", GRID, "--jobs", "0"],
+                       cwd=root, capture_output=True, text=True)
+    assert p.returncode == 2 and "--jobs 0" in p.stderr, p.stderr
+
+
+def test_a_fault_file_that_tests_nothing_fails_its_point(bsg_hil, root, tmp_path):
+    # bad-crc.toml breaks ECU_TorqueReq, which the vendor's ECU does not send: as `sim --faults`,
+    # the point fails (exit 1) naming the fault, instead of a row "accounted" with 0 events.
+    g = tmp_path / "g.toml"
+    g.write_text(f'[[axis]]\nkey = "faults"\nvalues = ["{root}/tests/faults/bad-crc.toml"]\n')
+    p = subprocess.run([str(bsg_hil), "sweep", "config/vendor-inverter.toml", "--grid", str(g), "--out", str(tmp_path / "o")],
+                       cwd=root, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "bad-crc.toml" in p.stderr and "never acted" in p.stderr and "ECU_TorqueReq" in p.stderr, p.stderr
+    assert not (tmp_path / "o" / "results.csv").exists()
 
 
 def test_a_fault_axis_and_a_plot(bsg_hil, root, tmp_path):
