@@ -145,7 +145,12 @@ impl Source {
                 *next += 1;
                 self.t_now = rel;
                 mon.on_frame(rel, f.id, f.extended, f.payload());
-                mon.poll(rel);
+                // Every frame of one instant before the timeouts of that instant, as a node
+                // drains its socket before it polls: a frame due exactly at its timeout, logged
+                // after another message's frame of the same instant, has not timed out.
+                if frames.get(*next).is_none_or(|&(t, _)| t != ts) {
+                    mon.poll(rel);
+                }
                 Ok(Some(true))
             }
         }

@@ -152,6 +152,34 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
 
 
+def test_the_monitor_counts_what_the_receiving_nodes_count_at_a_timeouts_edge(bsg_hil, root, tmp_path):
+    """A counter jump on the vendor's 10 ms status: two rejected frames, the next good one 30 ms
+    after the last, exactly its timeout. The nodes drain every frame of an instant before they
+    poll; the monitor on the log does the same, so its counts of every message equal those of
+    the node that receives it (it counted a second timeout, polling after another message's
+    frame of that instant)."""
+    faults = tmp_path / "f.toml"
+    faults.write_text('[[fault]]\nkind = "counter_jump"\nmessage = "MCU_Status1"\ndirection = "b_to_a"\n'
+                      'at_s = 0.3\njump = 3\n')
+    run_dir = tmp_path / "run"
+    subprocess.run([str(bsg_hil), "sim", "config/vendor-inverter.toml", "--bus-log", "--faults", str(faults),
+                    "--out", str(run_dir)], cwd=root, check=True, capture_output=True)
+    p = run([str(bsg_hil), "monitor", "--config", "config/vendor-inverter.toml", "--log",
+             str(run_dir / "candump.log"), "--speed", "0", "--quiet"],
+            cwd=root, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    mon = {m["message"]: m for m in json.loads(p.stdout.splitlines()[-1])["messages"]}
+    bus = json.loads((run_dir / "summary.json").read_text())["bus"]
+    # The log is what the gateway handed on: the ECU's view of the plant's frames, and the
+    # plant's of the ECU's.
+    nodes = {m["message"]: m["counts"] for side in ("ecu", "plant") for m in bus[side]["rx"] if m["counts"]["received"]}
+    # Two frames rejected: the next good one comes exactly a timeout after the last, not later.
+    assert nodes["MCU_Status1"]["timeouts"] == 0 and nodes["MCU_Status1"]["counter_jump"] == 2, nodes["MCU_Status1"]
+    for name, c in nodes.items():
+        m = mon[name]
+        assert (m["received"], m["timeouts"]) == (c["received"], c["timeouts"]), (name, m, c)
+
+
 @pytest.mark.vcan
 @pytest.mark.skipif(not __import__("os").environ.get("BSG_HIL_VCAN") or not __import__("os").path.exists("/sys/class/net/vcan1"),
                     reason="needs vcan0 and vcan1: run tools/vcan-vm tools/test-can")
