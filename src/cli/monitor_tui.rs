@@ -119,7 +119,9 @@ pub struct Reader {
     db: Database,
     roles: Option<Resolved>,
     last: Vec<RxCounts>,
-    window: VecDeque<(f64, Vec<u64>)>,
+    /// Snapshots of the last second: time, and per message the frames received and when the
+    /// last one arrived.
+    window: VecDeque<(f64, Vec<(u64, Option<f64>)>)>,
     history: Vec<VecDeque<f64>>,
     coded: Vec<Option<String>>,
     events: VecDeque<(f64, bool, String)>,
@@ -296,7 +298,9 @@ impl Reader {
         source: &str,
     ) -> Snap {
         let n = self.db.messages.len();
-        let counts: Vec<u64> = (0..n).map(|i| mon.counts(i).received).collect();
+        let counts: Vec<(u64, Option<f64>)> = (0..n)
+            .map(|i| (mon.counts(i).received, mon.last_rx_s(i)))
+            .collect();
         self.window.push_back((t_s, counts.clone()));
         while self.window.len() > 2 && t_s - self.window[1].0 >= 1.0 {
             self.window.pop_front();
@@ -339,11 +343,7 @@ impl Reader {
                     id: m.id,
                     extended: m.extended,
                     name: m.name.clone(),
-                    rate_hz: if span > 0.05 {
-                        (counts[i] - c0[i]) as f64 / span
-                    } else {
-                        0.0
-                    },
+                    rate_hz: rate_hz(c0[i], counts[i], m.cycle_s, t_s, span),
                     dbc_hz: m.cycle_s.map(|c| 1.0 / c),
                     jitter_ms: mon.jitter(i).std_s * 1e3,
                     age_ms: mon.age_s(i, t_s).map(|a| a * 1e3),
@@ -381,7 +381,7 @@ impl Reader {
             roles,
             events: self.events.iter().rev().take(60).rev().cloned().collect(),
             unknown_ids: mon.unknown_ids,
-            frames: counts.iter().sum::<u64>() + mon.unknown_ids,
+            frames: counts.iter().map(|c| c.0).sum::<u64>() + mon.unknown_ids,
             ended,
             bus,
             source: source.to_string(),
@@ -784,4 +784,52 @@ pub fn run(
         .map_err(|_| anyhow::anyhow!("the monitor's reader thread panicked"))??;
     shown?;
     Ok(v)
+}
+
+/// A message's rate over the window: the frames received since its start over the time between
+/// the last frame before it and the last one now, so a periodic message reads its rate exactly
+/// (frames counted between two snapshot instants are ±1: ±10 % for a 10 Hz message in a
+/// second). A message silent for more than two cycles, or first seen within the window, over
+/// the window's time (a stalled message's rate falls as it stays silent).
+fn rate_hz(
+    (c0, l0): (u64, Option<f64>),
+    (c, l): (u64, Option<f64>),
+    cycle_s: Option<f64>,
+    t_s: f64,
+    span_s: f64,
+) -> f64 {
+    let n = c.saturating_sub(c0) as f64;
+    match (l0, l) {
+        (Some(a), Some(b)) if c > c0 && b > a => {
+            let stalled = cycle_s.is_none_or(|cy| t_s - b > 2.0 * cy);
+            n / if stalled { t_s - a } else { b - a }
+        }
+        _ if span_s > 0.05 => n / span_s,
+        _ => 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rate_hz;
+
+    /// A 10 Hz message over a window from a snapshot at 1.05 s (10 frames, the last at 1.0 s) to
+    /// one at 2.1 s (21, the last at 2.1 s): 11 frames in 1.1 s of arrivals, 10 Hz exactly (the
+    /// frames over the snapshots' 1.05 s read 10.48 Hz). Silent since, it falls; a message first
+    /// seen inside the window takes the window's time.
+    #[test]
+    fn a_periodic_message_reads_its_rate_exactly() {
+        let r = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.1, 1.05);
+        assert!((r - 10.0).abs() < 1e-9, "{r}");
+        let stalled = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.5, 1.45);
+        assert!((stalled - 11.0 / 1.5).abs() < 1e-9, "{stalled}");
+        assert_eq!(
+            rate_hz((0, None), (5, Some(2.0)), Some(0.1), 2.0, 0.5),
+            10.0
+        );
+        assert_eq!(
+            rate_hz((3, Some(1.0)), (3, Some(1.0)), Some(0.1), 2.0, 1.0),
+            0.0
+        );
+    }
 }

@@ -592,6 +592,11 @@ impl Monitor {
         &self.states[mi].values
     }
 
+    /// When the last frame of message `mi` arrived, accepted or not (None: none yet).
+    pub fn last_rx_s(&self, mi: usize) -> Option<f64> {
+        self.states[mi].last_rx_s
+    }
+
     /// Age of the last accepted frame.
     pub fn age_s(&self, mi: usize, t_s: f64) -> Option<f64> {
         self.states[mi].last_good_s.map(|g| t_s - g)
