@@ -121,7 +121,7 @@ pub struct Reader {
     last: Vec<RxCounts>,
     /// Snapshots of the last second: time, and per message the frames received and when the
     /// last one arrived.
-    window: VecDeque<(f64, Vec<(u64, Option<f64>)>)>,
+    window: VecDeque<(f64, Vec<Arrivals>)>,
     history: Vec<VecDeque<f64>>,
     coded: Vec<Option<String>>,
     events: VecDeque<(f64, bool, String)>,
@@ -298,7 +298,7 @@ impl Reader {
         source: &str,
     ) -> Snap {
         let n = self.db.messages.len();
-        let counts: Vec<(u64, Option<f64>)> = (0..n)
+        let counts: Vec<Arrivals> = (0..n)
             .map(|i| (mon.counts(i).received, mon.last_rx_s(i)))
             .collect();
         self.window.push_back((t_s, counts.clone()));
@@ -786,14 +786,17 @@ pub fn run(
     Ok(v)
 }
 
+/// A message's frames received and when the last one arrived.
+type Arrivals = (u64, Option<f64>);
+
 /// A message's rate over the window: the frames received since its start over the time between
 /// the last frame before it and the last one now, so a periodic message reads its rate exactly
 /// (frames counted between two snapshot instants are ±1: ±10 % for a 10 Hz message in a
 /// second). A message silent for more than two cycles, or first seen within the window, over
 /// the window's time (a stalled message's rate falls as it stays silent).
 fn rate_hz(
-    (c0, l0): (u64, Option<f64>),
-    (c, l): (u64, Option<f64>),
+    (c0, l0): Arrivals,
+    (c, l): Arrivals,
     cycle_s: Option<f64>,
     t_s: f64,
     span_s: f64,
