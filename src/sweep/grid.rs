@@ -261,6 +261,12 @@ impl Grid {
                 }
                 (Some(key), None, Some(r), None) => {
                     check_key(key).map_err(|m| err(at("key"), m))?;
+                    if key == "faults" {
+                        return Err(err(
+                            at("range"),
+                            "a faults axis lists fault scenario files: give `values`".into(),
+                        ));
+                    }
                     let ints = match (r.from, r.to) {
                         (Num::Int(a), Num::Int(b)) if !r.log && r.steps >= 2 => {
                             let span = b.checked_sub(a);
@@ -330,6 +336,14 @@ impl Grid {
                         };
                         if list.is_empty() {
                             return Err(err(at(&format!("zip.{k}")), "an empty list".into()));
+                        }
+                        if k == "faults" {
+                            if let Some(j) = list.iter().position(|v| !v.is_str()) {
+                                return Err(err(
+                                    at(&format!("zip.faults[{j}]")),
+                                    "a faults axis lists fault scenario files (strings)".into(),
+                                ));
+                            }
                         }
                         if let Some(first) = cols.first() {
                             if first.len() != list.len() {
@@ -509,6 +523,8 @@ mod tests {
             ("[[axis]]\nkey = \"a\"\nrange = { from = 1, to = 2, steps = 4000 }\n[[axis]]\nkey = \"b\"\nrange = { from = 1, to = 2, steps = 4000 }\n", "axis[1]"),
             ("axis = 3\n", "axis"),
             ("[[axis]]\nkey = \"faults\"\nvalues = [1]\n", "axis[0].values[0]"),
+            ("[[axis]]\nkey = \"faults\"\nrange = { from = 1, to = 2, steps = 2 }\n", "axis[0].range"),
+            ("[[axis]]\nzip = { faults = [1, 2], a = [1, 2] }\n", "axis[0].zip.faults[0]"),
         ];
         for (text, key) in cases {
             match grid(text) {
