@@ -139,23 +139,25 @@ pub fn account(
     };
     // The faults that can leave a counter skip: all but those that only change a value other
     // than the counter, or repeat a frame.
-    let skippers = sc
+    let skips: Vec<bool> = sc
         .faults
         .iter()
-        .enumerate()
-        .filter(|(_, f)| match f.kind {
+        .map(|f| match f.kind {
             Kind::Override { signal, .. } | Kind::Stuck { signal } => {
                 f.message.and_then(|m| db.messages[m].counter) == Some(signal)
             }
             Kind::Duplicate => false,
             _ => true,
         })
-        .fold(0u64, |mask, (i, _)| mask | bit(i));
+        .collect();
+    let skippers = (0..skips.len())
+        .filter(|&i| skips[i])
+        .fold(0u64, |mask, i| mask | bit(i));
     // A counter skip explained by the faults of `by` that can leave one (None: by none).
     let skip_cause = |by: Tag| {
         let t = Tag {
             faults: by.faults & skippers,
-            fault: by.fault.filter(|&f| skippers & bit(f) != 0),
+            fault: by.fault.filter(|&f| skips.get(f) == Some(&true)),
             ..by
         };
         (faults_of(t).next().is_some()).then_some(t)
