@@ -867,20 +867,15 @@ fn dbc_encode_refuses_a_counter_its_scheme_never_sends() {
         ],
         &["P1.Cnt: 15 is no counter value", "(0..14)"],
     );
-    let out = bin()
-        .args([
+    stderr_of(
+        0,
+        bin().args([
             "dbc",
             "encode",
             "--config",
             "tests/dbc/e2e_schemes.toml",
             "P1",
             "Cnt=14",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ]),
     );
 }

@@ -44,7 +44,14 @@ fn rejected(r: &SimRun, plant: bool) -> u64 {
     rx.iter().map(|m| m.rejected).sum()
 }
 
-fn accounted(s: &Scenario, db: &Database, sc: &FaultScenario, r: &SimRun, fr: &FaultRun) {
+/// The run's account, which must hold (no problem); returned for a closer look.
+fn accounted(
+    s: &Scenario,
+    db: &Database,
+    sc: &FaultScenario,
+    r: &SimRun,
+    fr: &FaultRun,
+) -> bsg_hil::faults::account::Account {
     let a = account(
         db,
         sc,
@@ -54,6 +61,7 @@ fn accounted(s: &Scenario, db: &Database, sc: &FaultScenario, r: &SimRun, fr: &F
         s.bus.monitor.sync_frames,
     );
     assert!(a.ok(), "{}: {:?}", sc.file.display(), a.problems());
+    a
 }
 
 /// Turns the first rejected frame of `v` into an accepted one; its index.
@@ -259,15 +267,7 @@ fn a_tolerated_counter_skip_is_the_drops_detection() {
     let c = counts(&r, false, "INV_Status");
     assert_eq!((c.frames_lost, c.counter_jump), (1, 0), "{c:?}");
     assert_eq!(rejected(&r, false), 0, "nothing rejected at the ECU");
-    let a = account(
-        &db,
-        &sc,
-        &fr.log,
-        &fr.verdicts,
-        r.summary.simulated_s,
-        s.bus.monitor.sync_frames,
-    );
-    assert!(a.ok(), "{:?}", a.problems());
+    let a = accounted(&s, &db, &sc, &r, &fr);
     assert_eq!(a.faults[0].detected, 1, "{:?}", a.faults[0]);
     // The logged skip is on the frame after the drop, and only there.
     let skips: Vec<f64> = fr.verdicts[0]
@@ -289,15 +289,7 @@ fn a_tolerated_counter_skip_is_the_drops_detection() {
     let sc2 = FaultScenario::parse(Path::new("x.toml"), text, &db2).unwrap();
     let (r2, fr2) = sim::run_with_faults(&s2, s2.ecu.tuning, Some(&sc2)).unwrap();
     let fr2 = fr2.unwrap();
-    let a2 = account(
-        &db2,
-        &sc2,
-        &fr2.log,
-        &fr2.verdicts,
-        r2.summary.simulated_s,
-        2,
-    );
-    assert!(a2.ok(), "{:?}", a2.problems());
+    let a2 = accounted(&s2, &db2, &sc2, &r2, &fr2);
     assert_eq!(
         (a2.faults[0].detected, a2.faults[1].detected),
         (1, 0),
@@ -367,15 +359,7 @@ fn an_injectors_own_full_queue_is_its_own_loss() {
         .collect();
     assert!(!full.is_empty(), "the injector's queue overflows");
     assert!(full.iter().all(|&f| f == Some(1)), "{full:?}");
-    let a = account(
-        &db,
-        &sc,
-        &fr.log,
-        &fr.verdicts,
-        r.summary.simulated_s,
-        s.bus.monitor.sync_frames,
-    );
-    assert!(a.ok(), "{:?}", a.problems());
+    let a = accounted(&s, &db, &sc, &r, &fr);
     assert_eq!((a.faults[0].lost, a.faults[1].lost), (0, full.len() as u64));
     assert!(
         a.faults[0].undetected_because.is_some(),

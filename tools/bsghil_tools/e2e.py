@@ -1,9 +1,10 @@
-"""E2E protection of the bench DBC, written independently of the Rust implementation.
+"""E2E protection, written independently of the Rust implementation (bitwise CRCs, no tables).
 
-AUTOSAR E2E profile 1 style: a 4-bit alive counter and a CRC-8 SAE J1850 (polynomial 0x1D,
-initial value 0xFF, final XOR 0xFF) over the message's data ID (low byte, then high byte) and
-the payload without the CRC byte. Messages declare it with the DBC attributes ``E2EDataID``
-(message) and ``E2ESignalType`` (signal: ``Counter`` or ``CRC``).
+The bench DBC's: a 4-bit alive counter and a CRC-8 SAE J1850 (polynomial 0x1D, initial value
+0xFF, final XOR 0xFF) over the message's data ID (low byte, then high byte) and the payload
+without the CRC byte, declared with the DBC attributes ``E2EDataID`` (message) and
+``E2ESignalType`` (signal: ``Counter`` or ``CRC``). A bsg-hil scenario's ``[bus.e2e]`` schemes
+(:func:`spec_from_config`, :func:`scheme_checksum`) for every other DBC.
 """
 
 from __future__ import annotations
@@ -15,11 +16,7 @@ import cantools
 
 def crc8_sae_j1850(data: bytes, crc: int = 0xFF, final_xor: int = 0xFF) -> int:
     """Bitwise CRC-8 SAE J1850 (no table: a second, independent formulation)."""
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ final_xor
+    return crc8(data, 0x1D, crc, final_xor)
 
 
 @dataclass(frozen=True)
@@ -163,9 +160,6 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
 def frame_crc(spec: E2eSpec, payload: bytes) -> int:
     """The checksum byte ``payload`` must carry under ``spec``'s scheme (CRC-8 SAE J1850 over
     the data ID, low byte first, and the payload without the checksum byte, by default)."""
-    if spec.scheme == "crc8-sae-j1850" and spec.covered is None:
-        covered = bytes([spec.data_id & 0xFF, spec.data_id >> 8]) + payload[: spec.crc_byte] + payload[spec.crc_byte + 1 :]
-        return crc8_sae_j1850(covered)
     counter = get_bits(payload, spec.counter_bits) if spec.counter_bits else 0
     return scheme_checksum(spec.scheme, bytes(payload), spec.crc_byte, counter=counter, data_id=spec.data_id,
                            data_id_mode=spec.data_id_mode, data_id_list=list(spec.data_id_list), init=spec.init,
