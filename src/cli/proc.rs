@@ -197,6 +197,7 @@ fn finish<N: serde::Serialize, M>(f: Finish<N>, o: &ProcessOutcome<M>) -> anyhow
         trace_rows: o.trace_rows,
         trace_dropped: o.trace_dropped,
         events_dropped: o.events_dropped,
+        last_t_s: o.task.last_t_s,
         deactivation_cycles: o.task.deactivation_cycles,
         states_s: o.task.states_s.clone(),
         node: f.node,

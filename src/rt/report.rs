@@ -46,6 +46,9 @@ pub struct ProcessReport<N> {
     pub trace_dropped: u64,
     /// Log events dropped (ring full).
     pub events_dropped: u64,
+    /// Node time (s from the common start) of the loop's last cycle, before deactivation.
+    #[serde(default)]
+    pub last_t_s: f64,
     /// Deactivation cycles run on the way out.
     pub deactivation_cycles: u32,
     /// Time in each of the node's states, s.

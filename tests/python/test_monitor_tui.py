@@ -242,8 +242,22 @@ what it received but for the frames after its loop ended (at most 2)."""
     for name, m in got.items():
         assert m["received"] == recorded["%03X" % m["id"]], (name, m["received"], recorded["%03X" % m["id"]])
     ecu = json.loads((out / "ecu-report.json").read_text())
+    # The ECU's loop ran to the scenario's end (its last cycle within one of 4 s).
+    assert abs(ecu["last_t_s"] - 4.0) <= 0.0015, ecu["last_t_s"]
+    # The ECU drains the bus at the start of each cycle and sends after: what the recorder saw on
+    # vcan0 after the ECU's last frame, the ECU never read (the plant's frames come through the
+    # gateway, some milliseconds late in the VM), and one per message can fall between the last
+    # drain and the last send.
+    lines = [l.split() for l in (out / "candump.log").read_text().splitlines()]
+    ids = [l[2].split("#")[0] for l in lines if l[1] == iface]
+    ecu_ids = {"%03X" % got[m["message"]]["id"] for m in ecu["node"]["tx"] if m["message"] in got}
+    assert ecu_ids, ecu["node"]["tx"]
+    last_ecu = max(i for i, x in enumerate(ids) if x in ecu_ids)
+    after = collections.Counter(ids[last_ecu + 1:])
     for rx in ecu["node"]["rx"]:
         extra = got[rx["message"]]["received"] - rx["counts"]["received"]
-        assert 0 <= extra <= 2, (rx["message"], got[rx["message"]]["received"], rx["counts"]["received"])
+        bound = after["%03X" % got[rx["message"]]["id"]] + 1
+        assert 0 <= extra <= bound, (rx["message"], got[rx["message"]]["received"],
+                                     rx["counts"]["received"], bound)
         if rx["message"] == "INV_Status":
             assert rx["counts"]["timeouts"] >= 1 and got["INV_Status"]["timeouts"] >= 1
