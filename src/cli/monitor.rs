@@ -350,7 +350,7 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
             duration,
             move |mon, t, src| {
                 // The final object's rates: the mean since the first frame.
-                let mut last = vec![0; db2.messages.len()];
+                let mut last = vec![(0, None); db2.messages.len()];
                 snapshot(
                     &db2,
                     mon,
@@ -368,7 +368,7 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
         out!("{}", serde_json::to_string(&v)?)?;
         return Ok(());
     }
-    let mut last_counts: Vec<u64> = vec![0; db.messages.len()];
+    let mut last_counts: Vec<Arrivals> = vec![(0, None); db.messages.len()];
     let mut next_report = a.period_s;
     let mut last_report_t = 0.0;
     let wall0 = std::time::Instant::now();
@@ -411,6 +411,32 @@ pub fn run(a: MonitorArgs) -> anyhow::Result<()> {
     }
 }
 
+/// A message's frames received and when the last one arrived.
+pub(crate) type Arrivals = (u64, Option<f64>);
+
+/// A message's rate over the window: the frames received since its start over the time between
+/// the last frame before it and the last one now, so a periodic message reads its rate exactly
+/// (frames counted between two snapshot instants are ±1: ±10 % for a 10 Hz message in a
+/// second). A message silent for more than two cycles, or first seen within the window, over
+/// the window's time (a stalled message's rate falls as it stays silent).
+pub(crate) fn rate_hz(
+    (c0, l0): Arrivals,
+    (c, l): Arrivals,
+    cycle_s: Option<f64>,
+    t_s: f64,
+    span_s: f64,
+) -> f64 {
+    let n = c.saturating_sub(c0) as f64;
+    match (l0, l) {
+        (Some(a), Some(b)) if c > c0 && b > a => {
+            let stalled = cycle_s.is_none_or(|cy| t_s - b > 2.0 * cy);
+            n / if stalled { t_s - a } else { b - a }
+        }
+        _ if span_s > 0.05 => n / span_s,
+        _ => 0.0,
+    }
+}
+
 /// A mapped role's value as the monitor last accepted it.
 pub(crate) enum RoleValue {
     /// In bench units (a flag or a count as a plain number).
@@ -441,7 +467,7 @@ pub(crate) fn role_value(roles: &Resolved, mon: &Monitor, spec: &RoleSpec) -> Op
 fn snapshot(
     db: &Database,
     mon: &Monitor,
-    last: &mut [u64],
+    last: &mut [Arrivals],
     roles: Option<&Resolved>,
     t_s: f64,
     span_s: f64,
@@ -458,13 +484,15 @@ fn snapshot(
         .map(|(i, m)| {
             let c = mon.counts(i);
             let j = mon.jitter(i);
-            let recent = c.received - last[i];
-            last[i] = c.received;
+            let now = (c.received, mon.last_rx_s(i));
+            let rate = rate_hz(last[i], now, m.cycle_s, t_s, span_s);
+            last[i] = now;
             json!({
                 "message": m.name, "id": m.id, "extended": m.extended,
                 "received": c.received, "accepted": c.accepted,
-                // Over the bus time since the previous report (the first: since the first frame).
-                "rate_hz": if span_s > 0.0 { recent as f64 / span_s } else { 0.0 },
+                // The frames since the previous report over the time between their arrivals
+                // (the first report's and a newly seen message's: over the report's bus time).
+                "rate_hz": rate,
                 "dbc_rate_hz": m.cycle_s.map(|c| 1.0 / c),
                 "mean_cycle_ms": j.mean_s * 1e3, "jitter_ms": j.std_s * 1e3,
                 "min_cycle_ms": j.min_s * 1e3, "max_cycle_ms": j.max_s * 1e3,
@@ -563,5 +591,30 @@ mod signal_hook_like {
             return Err(std::io::Error::last_os_error());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::rate_hz;
+
+    /// A 10 Hz message over a window from a snapshot at 1.05 s (10 frames, the last at 1.0 s) to
+    /// one at 2.1 s (21, the last at 2.1 s): 11 frames in 1.1 s of arrivals, 10 Hz exactly (the
+    /// frames over the snapshots' 1.05 s read 10.48 Hz). Silent since, it falls; a message first
+    /// seen inside the window takes the window's time.
+    #[test]
+    fn a_periodic_message_reads_its_rate_exactly() {
+        let r = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.1, 1.05);
+        assert!((r - 10.0).abs() < 1e-9, "{r}");
+        let stalled = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.5, 1.45);
+        assert!((stalled - 11.0 / 1.5).abs() < 1e-9, "{stalled}");
+        assert_eq!(
+            rate_hz((0, None), (5, Some(2.0)), Some(0.1), 2.0, 0.5),
+            10.0
+        );
+        assert_eq!(
+            rate_hz((3, Some(1.0)), (3, Some(1.0)), Some(0.1), 2.0, 1.0),
+            0.0
+        );
     }
 }

@@ -31,7 +31,7 @@ use bsg_hil::node::roles::{Resolved, RoleId, ROLES};
 
 use crate::cli::monitor::RoleValue;
 
-use super::monitor::Source;
+use super::monitor::{rate_hz, Arrivals, Source};
 
 /// Events kept.
 const EVENTS: usize = 500;
@@ -784,55 +784,4 @@ pub fn run(
         .map_err(|_| anyhow::anyhow!("the monitor's reader thread panicked"))??;
     shown?;
     Ok(v)
-}
-
-/// A message's frames received and when the last one arrived.
-type Arrivals = (u64, Option<f64>);
-
-/// A message's rate over the window: the frames received since its start over the time between
-/// the last frame before it and the last one now, so a periodic message reads its rate exactly
-/// (frames counted between two snapshot instants are ±1: ±10 % for a 10 Hz message in a
-/// second). A message silent for more than two cycles, or first seen within the window, over
-/// the window's time (a stalled message's rate falls as it stays silent).
-fn rate_hz(
-    (c0, l0): Arrivals,
-    (c, l): Arrivals,
-    cycle_s: Option<f64>,
-    t_s: f64,
-    span_s: f64,
-) -> f64 {
-    let n = c.saturating_sub(c0) as f64;
-    match (l0, l) {
-        (Some(a), Some(b)) if c > c0 && b > a => {
-            let stalled = cycle_s.is_none_or(|cy| t_s - b > 2.0 * cy);
-            n / if stalled { t_s - a } else { b - a }
-        }
-        _ if span_s > 0.05 => n / span_s,
-        _ => 0.0,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::rate_hz;
-
-    /// A 10 Hz message over a window from a snapshot at 1.05 s (10 frames, the last at 1.0 s) to
-    /// one at 2.1 s (21, the last at 2.1 s): 11 frames in 1.1 s of arrivals, 10 Hz exactly (the
-    /// frames over the snapshots' 1.05 s read 10.48 Hz). Silent since, it falls; a message first
-    /// seen inside the window takes the window's time.
-    #[test]
-    fn a_periodic_message_reads_its_rate_exactly() {
-        let r = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.1, 1.05);
-        assert!((r - 10.0).abs() < 1e-9, "{r}");
-        let stalled = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.5, 1.45);
-        assert!((stalled - 11.0 / 1.5).abs() < 1e-9, "{stalled}");
-        assert_eq!(
-            rate_hz((0, None), (5, Some(2.0)), Some(0.1), 2.0, 0.5),
-            10.0
-        );
-        assert_eq!(
-            rate_hz((3, Some(1.0)), (3, Some(1.0)), Some(0.1), 2.0, 1.0),
-            0.0
-        );
-    }
 }

@@ -136,7 +136,7 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     subprocess.run([str(bsg_hil), "sim", "config/engine-start.toml", "--bus-log", "--out", str(run_dir)],
                    cwd=root, check=True, capture_output=True)
     p = run([str(bsg_hil), "monitor", "--config", "config/engine-start.toml", "--log",
-             str(run_dir / "candump.log"), "--speed", "0", "--period-s", "0.2", "--quiet"],
+             str(run_dir / "candump.log"), "--speed", "0", "--period-s", "0.25", "--quiet"],
             cwd=root, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     lines = [json.loads(l) for l in p.stdout.splitlines()]
@@ -147,6 +147,14 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
     for l in lines[1:]:
         inv = [m for m in l["messages"] if m["message"] == "INV_Status"][0]
         assert abs(inv["rate_hz"] / 1000 - 1) < 0.05, (l["t_s"], inv["rate_hz"])
+    # A message seen in the report before reads its DBC rate exactly: the frames since then over
+    # the time between their arrivals (the log's times are whole microseconds: 1e-5 of 0.25 s).
+    # Frames counted over a report's 0.25 s would read a 50 Hz message as 48 or 52 Hz.
+    for prev, l in zip(lines[:-2], lines[1:-1]):
+        seen = {m["message"] for m in prev["messages"]}
+        for m in l["messages"]:
+            if m["message"] in DBC_HZ and m["message"] in seen:
+                assert abs(m["rate_hz"] / DBC_HZ[m["message"]] - 1) < 1e-4, (l["t_s"], m)
     inv = [m for m in lines[-1]["messages"] if m["message"] == "INV_Status"][0]
     assert inv["received"] == sum(1 for l in (run_dir / "candump.log").read_text().splitlines() if " 110#" in l)
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
