@@ -351,7 +351,7 @@ fn an_injectors_own_full_queue_is_its_own_loss() {
         .filter_map(|e| match *e {
             Entry::Event {
                 fault,
-                what: "queue_full",
+                what: "own_queue_full",
                 ..
             } => Some(fault),
             _ => None,
@@ -360,7 +360,11 @@ fn an_injectors_own_full_queue_is_its_own_loss() {
     assert!(!full.is_empty(), "the injector's queue overflows");
     assert!(full.iter().all(|&f| f == Some(1)), "{full:?}");
     let a = accounted(&s, &db, &sc, &r, &fr);
-    assert_eq!((a.faults[0].lost, a.faults[1].lost), (0, full.len() as u64));
+    assert_eq!((a.faults[0].lost, a.faults[1].lost), (0, 0));
+    assert_eq!(
+        (a.faults[0].own_lost, a.faults[1].own_lost),
+        (0, full.len() as u64)
+    );
     assert!(
         a.faults[0].undetected_because.is_some(),
         "{:?}",

@@ -44,9 +44,12 @@ pub struct FaultAccount {
     pub detected: u64,
     /// Frames it made or changed that reached the receiver.
     pub delivered: u64,
-    /// Frames lost to full transmit queues on its account: the nodes' while it flooded the
-    /// wire, or its own injected frames (an injector faster than the wire).
+    /// The nodes' frames lost to full transmit queues on its account (while it flooded the
+    /// wire).
     pub lost: u64,
+    /// Its own injected frames its own full transmit queue refused (an injector faster than
+    /// the wire): they reached no node.
+    pub own_lost: u64,
     /// Frames it made or changed that the receiver accepted.
     pub accepted: u64,
     /// Of those, frames another fault acted on too (one can undo another: two checksum
@@ -130,6 +133,7 @@ pub fn account(
                 detected: 0,
                 delivered: 0,
                 lost: 0,
+                own_lost: 0,
                 accepted: 0,
                 accepted_shared: 0,
                 undetected_because: None,
@@ -276,6 +280,11 @@ pub fn account(
                     let Some(fault) = fault else { continue };
                     if what == "queue_full" {
                         acc.faults[fault].lost += 1;
+                    }
+                    // Its own frame never reached the wire: nothing disturbed.
+                    if what == "own_queue_full" {
+                        acc.faults[fault].own_lost += 1;
+                        continue;
                     }
                     if what == "replay_capture" {
                         continue;
@@ -527,7 +536,7 @@ pub fn account(
             // A flood that delayed frames but lost none nor made one late.
             Kind::Flood { .. } if a.lost == 0 => Some("the frames it delayed still arrived in time"),
             // An injector whose every frame its own full queue refused: nothing reached a node.
-            _ if f.kind.is_injector() && a.lost > 0 && a.delivered == 0 => {
+            _ if f.kind.is_injector() && a.own_lost > 0 && a.delivered == 0 => {
                 Some("every frame it sent was lost to its own full transmit queue")
             }
             _ if touched.is_empty() => Some("it touched no message"),

@@ -81,7 +81,9 @@ pub enum Entry {
         t_s: f64,
         /// The fault (None: the emulated wire refused a frame, `queue_full`).
         fault: Option<usize>,
-        /// What: the kind, `reorder_release`, `replay_capture`, `queue_full`, `flood_end`.
+        /// What: the kind, `reorder_release`, `replay_capture`, `queue_full` (a node's frame
+        /// refused by its full transmit queue), `own_queue_full` (the fault's own injected
+        /// frame refused by its own), `flood_end`.
         what: &'static str,
         /// The side whose reception it touches.
         to: Side,
@@ -350,7 +352,11 @@ impl State {
         if let Some(i) = fault {
             if !matches!(
                 what,
-                "reorder_release" | "replay_capture" | "flood_end" | "queue_full"
+                "reorder_release"
+                    | "replay_capture"
+                    | "flood_end"
+                    | "queue_full"
+                    | "own_queue_full"
             ) {
                 self.log.applied[i] += 1;
             }
@@ -423,18 +429,19 @@ impl State {
             ) {
                 let msg = self.db.by_id(frame.id, frame.extended).map(|m| m.0);
                 // A fault's own frame (its tester's queue was full: an injector faster than
-                // the wire) is that fault's loss, no node's. A node's frame: the flood that
-                // filled the queue, the one running, else the last one before.
-                let cause = if node >= 2 {
-                    Some(node - 2)
+                // the wire) is that fault's own loss, no node's frame. A node's frame: the
+                // flood that filled the queue, the one running, else the last one before.
+                if node >= 2 {
+                    self.event(t, Some(node - 2), "own_queue_full", to, msg);
                 } else {
-                    self.floods
+                    let cause = self
+                        .floods
                         .iter()
                         .filter(|&&(_, a, _)| a <= t)
                         .max_by_key(|&&(_, a, b)| (b >= t, a))
-                        .map(|f| f.0)
-                };
-                self.event(t, cause, "queue_full", to, msg);
+                        .map(|f| f.0);
+                    self.event(t, cause, "queue_full", to, msg);
+                }
             }
             return;
         }
