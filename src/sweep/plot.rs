@@ -140,7 +140,11 @@ pub fn draw(path: &Path, r: &Results, p: &PlotSpec) -> Result<(), String> {
             (lo - 0.5 * lo.abs().max(1.0), hi + 0.5 * hi.abs().max(1.0))
         }
     };
-    let ((x0, x1), (y0, y1)) = (pad(x0, x1), pad(y0, y1));
+    let ((x0, x1), (y0, mut y1)) = (pad(x0, x1), pad(y0, y1));
+    // Headroom for the legend (upper right, about 16 px a line and 28 px of frame and gap in a
+    // plot area about 470 px high): above every point, so none is hidden under it.
+    let legend_frac = ((16.0 * lines.len() as f64 + 28.0) / 470.0).min(0.5);
+    y1 = y0 + (y1 - y0) / (1.0 - legend_frac);
     let root = SVGBackend::new(path, (800, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let held: Vec<String> = p.filter.iter().map(|(k, v)| format!("{k} = {v}")).collect();

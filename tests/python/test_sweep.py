@@ -6,6 +6,7 @@ merge refuses what does not belong together; bad grids and bad points stop befor
 import csv
 import io
 import json
+import re
 import statistics
 import subprocess
 
@@ -188,6 +189,18 @@ def test_a_fault_file_that_tests_nothing_fails_its_point(bsg_hil, root, tmp_path
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
+def legend_clear(svg, n_points):
+    """No data point of a sweep plot under (or within 3 px of) its legend's box."""
+    box = re.search(r'<rect x="(\d+)" y="(\d+)" width="(\d+)" height="(\d+)" opacity="1" fill="none" '
+                    r'stroke="#000000"/>', svg)
+    assert box, svg
+    bx, by, bw, bh = map(int, box.groups())
+    points = [(int(x), int(y)) for x, y in re.findall(r'<circle cx="(-?\d+)" cy="(-?\d+)" r="3"', svg)]
+    assert len(points) == n_points, points
+    for x, y in points:
+        assert not (bx - 3 <= x <= bx + bw + 3 and by - 3 <= y <= by + bh + 3), ((x, y), (bx, by, bw, bh))
+
+
 def test_a_fault_axis_and_a_plot(bsg_hil, root, tmp_path):
     """A `faults` axis runs each fault file offline (sim --faults) and adds its account; a plot of
     a summary key against one parameter, one line per value of another."""
@@ -215,6 +228,19 @@ def test_a_fault_axis_and_a_plot(bsg_hil, root, tmp_path):
     assert p.returncode == 0, p.stderr
     svg = (d / "plot-start_vibration_nm.svg").read_text()
     assert "ecu.tuning = stiff" in svg and "ecu.tuning = active-damping" in svg
+    legend_clear(svg, 6)
+    # A grid whose top-right point sat under the legend's box (active damping's start at the
+    # stiffest belt is its slowest): the plot leaves headroom above the data for the legend.
+    h = tmp_path / "h.toml"
+    h.write_text('[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n'
+                 '[[axis]]\nkey = "belt.stiffness_n_m"\nrange = { from = 30000, to = 90000, steps = 4 }\n')
+    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(h), "--out", str(tmp_path / "h")],
+                       cwd=root, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([str(bsg_hil), "sweep", "plot", str(tmp_path / "h"), "--y", "t_750rpm_s", "--x",
+                        "belt.stiffness_n_m", "--by", "ecu.tuning"], cwd=root, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    legend_clear((tmp_path / "h" / "plot-t_750rpm_s.svg").read_text(), 8)
     p = subprocess.run([str(bsg_hil), "sweep", "plot", str(d), "--y", "start_vibration_nm", "--x", "belt.stiffness_n_m"],
                        cwd=root, capture_output=True, text=True)
     assert p.returncode == 2 and "also vary in" in p.stderr, p.stderr
