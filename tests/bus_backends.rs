@@ -125,3 +125,37 @@ fn udp_multicast() {
 fn socketcan() {
     exchange("socketcan");
 }
+
+/// A reader that falls behind: the kernel drops what its full receive queue cannot take, and the
+/// status says how many (`SO_MEMINFO`'s `sk_drops`). On a vcan nothing else is lost, so every
+/// frame sent is either read or counted dropped.
+#[test]
+fn socketcan_counts_receive_queue_drops() {
+    let (mut reader, mut writer) = match endpoints("socketcan") {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    assert_eq!(reader.status().rx_dropped, 0);
+    let sent = 5000u64;
+    let mut k = 0u64;
+    let until = Instant::now() + Duration::from_secs(60);
+    while k < sent && Instant::now() < until {
+        let f = Frame::new(0x123, false, &k.to_le_bytes());
+        match writer.send(&f) {
+            Ok(()) => k += 1,
+            Err(_) => std::thread::sleep(Duration::from_micros(200)), // its own queue full
+        }
+    }
+    assert_eq!(k, sent, "the writer could not send");
+    std::thread::sleep(Duration::from_millis(50));
+    let mut read = 0u64;
+    while reader.try_recv().unwrap().is_some() {
+        read += 1;
+    }
+    let dropped = reader.status().rx_dropped;
+    assert!(dropped > 0, "a queue of {read} frames took all {sent}");
+    assert_eq!(read + dropped, sent, "read {read}, dropped {dropped}");
+}

@@ -120,6 +120,10 @@ pub struct BusStatus {
     pub protocol: u64,
     /// Controller restarts after bus-off (`restart-ms`).
     pub restarted: u64,
+    /// Frames the kernel dropped because this socket's receive queue was full (the reader fell
+    /// behind: a stall, a flood): lost to this node only, never seen by its monitor.
+    #[serde(default)]
+    pub rx_dropped: u64,
 }
 
 impl BusStatus {

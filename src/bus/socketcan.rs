@@ -3,8 +3,11 @@
 //! ENOBUFS (the transmit queue is full: a vcan's default txqueuelen of 10 under a burst) is
 //! reported as [`BusError::QueueFull`]; ENETDOWN/ENODEV/ENXIO as [`BusError::Down`]. Neither
 //! is fatal here: the node counts them and the process decides when a fault has persisted.
+//! Frames the kernel dropped from this socket's full receive queue (the socket's `sk_drops`,
+//! read with `SO_MEMINFO` with the status) are [`BusStatus::rx_dropped`].
 
 use std::io;
+use std::os::fd::AsRawFd;
 
 use socketcan::{
     CanFrame, CanSocket, EmbeddedFrame, ExtendedId, Socket, SocketOptions, StandardId,
@@ -53,6 +56,30 @@ impl SocketCanBus {
     pub fn socket(&self) -> &CanSocket {
         &self.sock
     }
+}
+
+/// `SO_MEMINFO` (asm-generic/socket.h; not in the libc crate for every target) and the index
+/// of `sk_drops` in what it returns (linux/sock_diag.h `SK_MEMINFO_DROPS`).
+const SO_MEMINFO: libc::c_int = 55;
+const SK_MEMINFO_DROPS: usize = 8;
+
+/// The frames the kernel has dropped from the socket's receive queue so far; None where the
+/// kernel does not say.
+fn socket_drops(fd: std::os::fd::RawFd) -> Option<u64> {
+    let mut info = [0u32; 16];
+    let mut len = std::mem::size_of_val(&info) as libc::socklen_t;
+    // SAFETY: `info` is a writable buffer of `len` bytes; the kernel writes at most `len`.
+    let r = unsafe {
+        libc::getsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            SO_MEMINFO,
+            info.as_mut_ptr().cast(),
+            &mut len,
+        )
+    };
+    let have = len as usize / std::mem::size_of::<u32>();
+    (r == 0 && have > SK_MEMINFO_DROPS).then(|| u64::from(info[SK_MEMINFO_DROPS]))
 }
 
 fn classify(iface: &str, e: io::Error) -> BusError {
@@ -118,8 +145,14 @@ impl Bus for SocketCanBus {
         }
     }
 
+    /// The error frames counted so far and the kernel's drops from the receive queue now (one
+    /// `getsockopt` a call: a node reads it once a cycle).
     fn status(&self) -> BusStatus {
-        self.status
+        let mut s = self.status;
+        if let Some(d) = socket_drops(self.sock.as_raw_fd()) {
+            s.rx_dropped = d;
+        }
+        s
     }
 
     /// Blocking with a timeout and the kernel's receive timestamps (set up on the first call).

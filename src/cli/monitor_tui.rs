@@ -236,6 +236,14 @@ impl Reader {
         let errs = |s: &BusStatus| {
             s.error_frames + s.error_passive + s.error_warning + s.protocol + s.controller
         };
+        if b.rx_dropped > self.last_bus.rx_dropped {
+            let n = b.rx_dropped - self.last_bus.rx_dropped;
+            self.event(
+                t_s,
+                true,
+                format!("{n} frames dropped by the kernel: this monitor's receive queue was full"),
+            );
+        }
         if b.bus_off > self.last_bus.bus_off {
             self.event(t_s, true, "bus-off".into());
         } else if errs(&b) > errs(&self.last_bus) {
