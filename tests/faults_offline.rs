@@ -372,6 +372,32 @@ fn an_injectors_own_full_queue_is_its_own_loss() {
     );
 }
 
+/// The engine's status never arrives (no engine ECU on the bench, a wrong ID in a vendor's
+/// file): the ECU starts on the inverter's status, but one ENG_Status timeout after its start
+/// it counts the engine status lost and goes to its safe state, zero torque from then on. It
+/// used to crank blind until the start timeout or the envelope's torque time (a second).
+#[test]
+fn an_engine_status_that_never_comes_is_a_safe_state_within_its_timeout() {
+    let (s, db) = scenario(&[]);
+    let text = "[[fault]]\nkind = \"drop\"\nmessage = \"ENG_Status\"\ndirection = \"b_to_a\"\n\
+                at_s = 0.0\nduration_s = 0.8\n";
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("engine-status-lost"));
+    let timeout_s = db.by_name("ENG_Status").unwrap().1.timeout_s.unwrap();
+    let safe = bsg_hil::ecu::EcuState::SafeState.code();
+    let first = r.trace.iter().find(|x| x.ecu_state == safe).unwrap().t_s;
+    // Within the timeout and two ECU cycles (the trace row after the cycle).
+    assert!(first <= timeout_s + 2.0 * s.ecu.cycle_s, "{first}");
+    // The request the plant's rows show is the one it received: a bus cycle later.
+    assert!(r
+        .trace
+        .iter()
+        .filter(|x| x.t_s > first + 2.0 * s.ecu.cycle_s)
+        .all(|x| x.torque_request_nm == 0.0 && x.ecu_state == safe));
+}
+
 #[test]
 fn a_run_repeats_exactly_from_its_seed() {
     let (s, db) = scenario(&[]);

@@ -75,6 +75,8 @@ pub enum SafeReason {
     InverterFault,
     /// A second sender of the inverter's status (an intrusion) was detected.
     Intrusion,
+    /// The engine's status (crank speed, engine state) timed out, or never came.
+    EngineStatusLost,
 }
 
 impl SafeReason {
@@ -85,6 +87,7 @@ impl SafeReason {
             SafeReason::Implausible => "implausible",
             SafeReason::InverterFault => "inverter-fault",
             SafeReason::Intrusion => "intrusion",
+            SafeReason::EngineStatusLost => "engine-status-lost",
         }
     }
 }
@@ -192,6 +195,9 @@ pub struct EcuInputs {
     pub command: Option<Command>,
     /// Pedal, vehicle and battery (car scenarios).
     pub drive: Option<hybrid::DriveInputs>,
+    /// The engine's status is lost: timed out, or not there one timeout after the node
+    /// started. No start then, and the safe state while cranking or driving.
+    pub engine_status_lost: bool,
 }
 
 impl EcuInputs {
@@ -208,6 +214,7 @@ impl EcuInputs {
             intrusion: false,
             command: None,
             drive: None,
+            engine_status_lost: false,
         }
     }
 }
@@ -375,6 +382,8 @@ impl Ecu {
             Some(SafeReason::InverterFault)
         } else if !inp.feedback_plausible {
             Some(SafeReason::Implausible)
+        } else if inp.engine_status_lost {
+            Some(SafeReason::EngineStatusLost)
         } else {
             None
         };

@@ -93,13 +93,14 @@ pub enum ArmingMode {
 }
 
 /// The preconditions, in order.
-pub const PRECONDITIONS: [&str; 6] = [
+pub const PRECONDITIONS: [&str; 7] = [
     "status-at-cycle",
     "e2e-valid",
     "no-fault",
     "state-ready",
     "dc-voltage",
     "tuning-stable",
+    "engine-status",
 ];
 
 /// What the ECU sees in one cycle, for the preconditions.
@@ -117,6 +118,8 @@ pub struct PreView {
     pub dc_voltage_v: Option<f64>,
     /// The tuning's margin and the required one.
     pub margin: (f64, f64),
+    /// The engine's status (crank speed, engine state) is usable: a start needs it.
+    pub engine_status_valid: bool,
 }
 
 /// One precondition's last evaluation.
@@ -151,7 +154,7 @@ pub struct Arming {
     armed_at_s: Option<f64>,
     refused: bool,
     streak: u32,
-    last: [Precondition; 6],
+    last: [Precondition; PRECONDITIONS.len()],
 }
 
 /// For the report.
@@ -190,7 +193,7 @@ impl Arming {
     }
 
     /// The last evaluation.
-    pub fn preconditions(&self) -> &[Precondition; 6] {
+    pub fn preconditions(&self) -> &[Precondition; PRECONDITIONS.len()] {
         &self.last
     }
 
@@ -217,6 +220,10 @@ impl Arming {
             (state_ok, v.state.map_or(f64::NAN, |s| f64::from(s.code()))),
             (dc_ok, v.dc_voltage_v.unwrap_or(f64::NAN)),
             (v.margin.0 >= v.margin.1, v.margin.0),
+            (
+                v.engine_status_valid,
+                f64::from(u8::from(v.engine_status_valid)),
+            ),
         ];
         for (p, (ok, value)) in self.last.iter_mut().zip(results) {
             p.ok = ok;
@@ -370,6 +377,7 @@ mod tests {
             faults: Some(0.0),
             dc_voltage_v: Some(48.0),
             margin: (0.02, 0.01),
+            engine_status_valid: true,
         }
     }
 
@@ -440,6 +448,11 @@ mod tests {
             },
             PreView {
                 state: None,
+                ..good()
+            },
+            // No engine status: a start would crank blind.
+            PreView {
+                engine_status_valid: false,
                 ..good()
             },
         ] {

@@ -30,6 +30,9 @@ use crate::trace::{EcuRow, TraceRecord};
 /// torque, inverter mode Off, Enable 0.
 pub const DISARM_CYCLES: u32 = 3;
 
+/// The engine status's timeout where its message has none (not cyclic in the DBC).
+const ENGINE_TIMEOUT_S: f64 = 0.1;
+
 /// Counters of the ECU node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct EcuNodeStats {
@@ -94,6 +97,11 @@ pub struct EcuNode {
     cycle_s: f64,
     last: Option<EcuOutputs>,
     feedback_valid: bool,
+    /// The engine's status has been usable once.
+    engine_seen: bool,
+    /// Until when a status never received is not yet lost (the node's start plus the longest
+    /// timeout of the engine roles' messages).
+    engine_grace_until_s: f64,
     plaus: SpeedPlausibility,
     first_implausible: Option<Implausible>,
     arming: Arming,
@@ -172,6 +180,13 @@ impl EcuNode {
             cycle_s: p.ecu.ecu.cycle_s,
             last: None,
             feedback_valid: false,
+            engine_seen: false,
+            engine_grace_until_s: t0_s
+                + [RoleId::CrankSpeed, RoleId::EngineState]
+                    .iter()
+                    .filter_map(|&r| roles.get(r))
+                    .map(|b| db.messages[b.at.msg].timeout_s.unwrap_or(ENGINE_TIMEOUT_S))
+                    .fold(0.0, f64::max),
             plaus: SpeedPlausibility::new(p.safety),
             first_implausible: None,
             stats: EcuNodeStats::default(),
@@ -232,6 +247,13 @@ impl EcuNode {
             && inv_state.is_some();
         let engine_valid = usable(mon, roles, R::CrankSpeed, t_s, false)
             && usable(mon, roles, R::EngineState, t_s, false);
+        // Lost: timed out once seen, or never usable one timeout after the start (a status
+        // that never comes is no reason to crank blind).
+        let engine_status = usable(mon, roles, R::CrankSpeed, t_s, true)
+            && usable(mon, roles, R::EngineState, t_s, true);
+        self.engine_seen |= engine_status;
+        let engine_status_lost =
+            !engine_status && (self.engine_seen || t_s >= self.engine_grace_until_s);
         self.feedback_valid = feedback_valid;
         if !feedback_valid {
             self.stats.feedback_invalid_steps += 1;
@@ -250,6 +272,7 @@ impl EcuNode {
             intrusion,
             command,
             drive: Some(self.drive_inputs(t_s)),
+            engine_status_lost,
         };
         // A controller that went bus-off: disarm (the runner then sends the disarm sequence,
         // which reaches the inverter once the controller has restarted).
@@ -266,6 +289,7 @@ impl EcuNode {
             faults: read(&self.mon, roles, R::InverterFaults),
             dc_voltage_v: read(&self.mon, roles, R::DcVoltage),
             margin: self.margin,
+            engine_status_valid: engine_status,
         };
         if bus_off {
             self.stop_with(events, t_s, "bus-off");
