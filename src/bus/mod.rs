@@ -264,8 +264,8 @@ impl std::fmt::Display for BusSpec {
 }
 
 impl BusSpec {
-    /// Whether frames on it reach physical hardware (a real CAN controller): anything SocketCAN
-    /// that is not a vcan.
+    /// Whether frames on it may reach physical hardware (a real CAN controller): anything
+    /// SocketCAN that is not a vcan or vxcan ([`socketcan::is_virtual`]).
     pub fn is_physical(&self) -> bool {
         match self {
             BusSpec::SocketCan(i) => !socketcan::is_virtual(i),
@@ -333,7 +333,9 @@ mod tests {
         // An interface that cannot be looked up counts as physical (the safe answer); one that
         // exists without a hardware device behind it (as `lo`, as a vcan) is virtual.
         assert!(BusSpec::SocketCan("nosuchcan7".into()).is_physical());
-        assert!(!BusSpec::SocketCan("lo".into()).is_physical());
+        // No vcan: physical, the safe answer (lo, an slcan adapter, anything whose link kind is
+        // not vcan or vxcan).
+        assert!(BusSpec::SocketCan("lo".into()).is_physical());
         assert!(!p("udp").unwrap().is_physical());
         assert!(BusSpec::Inproc.open().is_err());
     }

@@ -23,12 +23,36 @@ pub struct SocketCanBus {
     status: BusStatus,
 }
 
-/// Whether `iface` is a virtual CAN interface (vcan, vxcan): it exists and has no hardware
-/// device behind it in sysfs. Anything else, also an interface that cannot be looked up, counts
-/// as physical (the safe answer: frames may reach real hardware).
+/// Whether `iface` is a virtual CAN interface (vcan, vxcan): it has no hardware device behind it
+/// in sysfs and its link kind (rtnetlink, as `ip -details link show` prints it) is `vcan` or
+/// `vxcan`. Anything else counts as physical, the safe answer (frames may reach real hardware):
+/// an interface that cannot be looked up, one without a sysfs device that is not a vcan (an
+/// slcan USB-serial adapter such as a CANable or Lawicel, whose netdev has no parent device), or
+/// a machine without `ip` to ask. Called at start-up only.
 pub fn is_virtual(iface: &str) -> bool {
     let dir = std::path::Path::new("/sys/class/net").join(iface);
-    dir.exists() && !dir.join("device").exists()
+    dir.exists()
+        && !dir.join("device").exists()
+        && link_kind(iface).is_some_and(|k| k == "vcan" || k == "vxcan")
+}
+
+/// The rtnetlink link kind of `iface` (`vcan`, `vxcan`, `can`, ...) from `ip -details -json link
+/// show`, or None if it has none or cannot be asked.
+pub fn link_kind(iface: &str) -> Option<String> {
+    let out = std::process::Command::new("ip")
+        .args(["-details", "-json", "link", "show", "dev", iface])
+        .stderr(std::process::Stdio::null())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+    v.get(0)?
+        .get("linkinfo")?
+        .get("info_kind")?
+        .as_str()
+        .map(str::to_string)
 }
 
 impl SocketCanBus {
