@@ -417,15 +417,22 @@ pub(crate) type Arrivals = (u64, Option<f64>);
 /// A message's rate over the window: the frames received since its start over the time between
 /// the last frame before it and the last one now, so a periodic message reads its rate exactly
 /// (frames counted between two snapshot instants are ±1: ±10 % for a 10 Hz message in a
-/// second). A message silent for more than two cycles, or first seen within the window, over
-/// the window's time (a stalled message's rate falls as it stays silent).
+/// second). A message first seen within the window: from its first frame (`first_s`), the
+/// frames after it over the time since. A message silent for more than two cycles over the time
+/// to now (a stalled message's rate falls as it stays silent).
 pub(crate) fn rate_hz(
     (c0, l0): Arrivals,
     (c, l): Arrivals,
+    first_s: Option<f64>,
     cycle_s: Option<f64>,
     t_s: f64,
     span_s: f64,
 ) -> f64 {
+    // n frames over n intervals: the first frame is where the span starts, not one of them.
+    let (c0, l0) = match (l0, first_s) {
+        (None, Some(f)) if c >= 2 => (1, Some(f)),
+        _ => (c0, l0),
+    };
     let n = c.saturating_sub(c0) as f64;
     match (l0, l) {
         (Some(a), Some(b)) if c > c0 && b > a => {
@@ -485,7 +492,7 @@ fn snapshot(
             let c = mon.counts(i);
             let j = mon.jitter(i);
             let now = (c.received, mon.last_rx_s(i));
-            let rate = rate_hz(last[i], now, m.cycle_s, t_s, span_s);
+            let rate = rate_hz(last[i], now, mon.first_rx_s(i), m.cycle_s, t_s, span_s);
             last[i] = now;
             json!({
                 "message": m.name, "id": m.id, "extended": m.extended,
@@ -601,19 +608,23 @@ mod tests {
     /// A 10 Hz message over a window from a snapshot at 1.05 s (10 frames, the last at 1.0 s) to
     /// one at 2.1 s (21, the last at 2.1 s): 11 frames in 1.1 s of arrivals, 10 Hz exactly (the
     /// frames over the snapshots' 1.05 s read 10.48 Hz). Silent since, it falls; a message first
-    /// seen inside the window takes the window's time.
+    /// seen inside the window counts from its first frame: 5 frames from 1.6 s to 2.0 s are 4
+    /// intervals of 0.1 s, 10 Hz (5 frames over the 0.4 s read 12.5 Hz, the 102 Hz a new user saw
+    /// for a 100 Hz message over a whole log); without a first time, the window's.
     #[test]
     fn a_periodic_message_reads_its_rate_exactly() {
-        let r = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.1, 1.05);
+        let r = rate_hz((10, Some(1.0)), (21, Some(2.1)), None, Some(0.1), 2.1, 1.05);
         assert!((r - 10.0).abs() < 1e-9, "{r}");
-        let stalled = rate_hz((10, Some(1.0)), (21, Some(2.1)), Some(0.1), 2.5, 1.45);
+        let stalled = rate_hz((10, Some(1.0)), (21, Some(2.1)), None, Some(0.1), 2.5, 1.45);
         assert!((stalled - 11.0 / 1.5).abs() < 1e-9, "{stalled}");
+        let first = rate_hz((0, None), (5, Some(2.0)), Some(1.6), Some(0.1), 2.0, 0.5);
+        assert!((first - 10.0).abs() < 1e-9, "{first}");
         assert_eq!(
-            rate_hz((0, None), (5, Some(2.0)), Some(0.1), 2.0, 0.5),
+            rate_hz((0, None), (5, Some(2.0)), None, Some(0.1), 2.0, 0.5),
             10.0
         );
         assert_eq!(
-            rate_hz((3, Some(1.0)), (3, Some(1.0)), Some(0.1), 2.0, 1.0),
+            rate_hz((3, Some(1.0)), (3, Some(1.0)), None, Some(0.1), 2.0, 1.0),
             0.0
         );
     }

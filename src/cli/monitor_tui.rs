@@ -351,7 +351,7 @@ impl Reader {
                     id: m.id,
                     extended: m.extended,
                     name: m.name.clone(),
-                    rate_hz: rate_hz(c0[i], counts[i], m.cycle_s, t_s, span),
+                    rate_hz: rate_hz(c0[i], counts[i], mon.first_rx_s(i), m.cycle_s, t_s, span),
                     dbc_hz: m.cycle_s.map(|c| 1.0 / c),
                     jitter_ms: mon.jitter(i).std_s * 1e3,
                     age_ms: mon.age_s(i, t_s).map(|a| a * 1e3),

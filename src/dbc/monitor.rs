@@ -257,6 +257,7 @@ impl Jitter {
 struct MsgState {
     /// The message's receive timeout (the DBC's), kept here: read on every validity check.
     timeout_s: Option<f64>,
+    first_rx_s: Option<f64>,
     last_rx_s: Option<f64>,
     last_good_s: Option<f64>,
     last_counter: Option<u8>,
@@ -344,6 +345,7 @@ impl Monitor {
             .iter()
             .map(|m| MsgState {
                 timeout_s: m.timeout_s,
+                first_rx_s: None,
                 last_rx_s: None,
                 last_good_s: None,
                 last_counter: None,
@@ -453,6 +455,7 @@ impl Monitor {
                 st.counts.too_early += 1;
             }
         }
+        st.first_rx_s.get_or_insert(t_s);
         st.last_rx_s = Some(t_s);
         st.second_sender = false;
         let mut verdict = judge(
@@ -590,6 +593,11 @@ impl Monitor {
     /// Values of the last accepted frame (NaN before any).
     pub fn values(&self, mi: usize) -> &[f64] {
         &self.states[mi].values
+    }
+
+    /// When the first frame of message `mi` arrived, accepted or not (None: none yet).
+    pub fn first_rx_s(&self, mi: usize) -> Option<f64> {
+        self.states[mi].first_rx_s
     }
 
     /// When the last frame of message `mi` arrived, accepted or not (None: none yet).

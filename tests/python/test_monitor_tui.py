@@ -155,6 +155,11 @@ def test_the_json_monitor_reads_a_log_too(bsg_hil, root, tmp_path):
         for m in l["messages"]:
             if m["message"] in DBC_HZ and m["message"] in seen:
                 assert abs(m["rate_hz"] / DBC_HZ[m["message"]] - 1) < 1e-4, (l["t_s"], m)
+    # The first line's: from each message's first frame, the frames after it over their span
+    # (all its frames over the time since the first read 100 Hz as 102 Hz in a short log).
+    for m in lines[0]["messages"]:
+        if m["message"] in DBC_HZ and m["received"] >= 2:
+            assert abs(m["rate_hz"] / DBC_HZ[m["message"]] - 1) < 1e-4, m
     inv = [m for m in lines[-1]["messages"] if m["message"] == "INV_Status"][0]
     assert inv["received"] == sum(1 for l in (run_dir / "candump.log").read_text().splitlines() if " 110#" in l)
     assert inv["timeouts"] == 0 and inv["rejected"] == 0
