@@ -195,6 +195,9 @@ pub struct EcuInputs {
     pub command: Option<Command>,
     /// Pedal, vehicle and battery (car scenarios).
     pub drive: Option<hybrid::DriveInputs>,
+    /// The torque the inverter says it can give now (derating), N m; None: not reported (the
+    /// configured limit).
+    pub torque_available_nm: Option<f64>,
     /// The engine's status is lost: timed out, or not there one timeout after the node
     /// started. No start then, and the safe state while cranking or driving.
     pub engine_status_lost: bool,
@@ -214,6 +217,7 @@ impl EcuInputs {
             intrusion: false,
             command: None,
             drive: None,
+            torque_available_nm: None,
             engine_status_lost: false,
         }
     }
@@ -369,6 +373,15 @@ impl Ecu {
         self.state
     }
 
+    /// The torque limit before the power limit: the configured one, below it what the inverter
+    /// reports available (never negative; a non-finite report is none).
+    fn max_nm(&self, inp: &EcuInputs) -> f64 {
+        match inp.torque_available_nm {
+            Some(a) if a.is_finite() => self.max_torque_nm.min(a.max(0.0)),
+            _ => self.max_torque_nm,
+        }
+    }
+
     /// One ECU cycle of length `dt_s`, ending at the ECU's time `t + dt`.
     pub fn step(&mut self, inp: &EcuInputs, dt_s: f64) -> EcuOutputs {
         let t = self.t_s;
@@ -495,7 +508,7 @@ impl Ecu {
                     // one, the last request is held.
                     if inp.feedback_fresh {
                         let lim = torque_limit_nm(
-                            self.max_torque_nm,
+                            self.max_nm(inp),
                             self.max_power_w,
                             inp.bsg_speed_rad_s,
                         );
@@ -509,7 +522,7 @@ impl Ecu {
                     if let (Some(x), Some(rel)) = (&self.excitation, self.release_time_s) {
                         self.excitation_nm = x.value_nm(t - rel - x.config().settle_s);
                         let lim = torque_limit_nm(
-                            self.max_torque_nm,
+                            self.max_nm(inp),
                             self.max_power_w,
                             inp.bsg_speed_rad_s,
                         );
@@ -527,7 +540,7 @@ impl Ecu {
                     let lim = hybrid::Limits {
                         ratio: self.ratio,
                         bsg_max_nm: torque_limit_nm(
-                            self.max_torque_nm,
+                            self.max_nm(inp),
                             self.max_power_w,
                             inp.bsg_speed_rad_s,
                         ),
@@ -602,7 +615,7 @@ impl Ecu {
                     }
                     None => raw,
                 };
-                let lim = torque_limit_nm(self.max_torque_nm, self.max_power_w, raw);
+                let lim = torque_limit_nm(self.max_nm(inp), self.max_power_w, raw);
                 let c = self.ctl.step(self.ref_rad_s, meas, lim, dt_s);
                 out.torque_request_nm = c.torque_nm;
                 out.saturated = c.saturated;
@@ -838,6 +851,58 @@ mod tests {
         assert_eq!(e.step(&cmd, 1e-3).state, EcuState::Standby);
         let o = e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
         assert_eq!(o.state, EcuState::Cranking);
+    }
+
+    /// An inverter derating to 20 N m (its reported available torque): the speed controller's
+    /// request stays within it while cranking from standstill, where it asks for the configured
+    /// 75 N m otherwise, and its integrator holds (saturated, anti-windup); a report of NaN or
+    /// below zero is read as none or zero.
+    #[test]
+    fn the_request_stays_within_the_torque_the_inverter_reports_available() {
+        let run = |available: Option<f64>| {
+            let mut e = ecu();
+            let inp = EcuInputs {
+                torque_available_nm: available,
+                ..EcuInputs::fresh(0.0, 0.0, false)
+            };
+            (0..60)
+                .map(|_| e.step(&inp, 1e-3))
+                .filter(|o| o.state == EcuState::Cranking)
+                .map(|o| (o.torque_request_nm, o.saturated))
+                .collect::<Vec<_>>()
+        };
+        let free = run(None);
+        assert!(free.iter().any(|o| o.0 > 70.0), "{free:?}");
+        let derated = run(Some(20.0));
+        assert!(!derated.is_empty());
+        assert!(derated.iter().all(|o| o.0.abs() <= 20.0), "{derated:?}");
+        assert!(
+            derated.iter().filter(|o| o.0 == 20.0).all(|o| o.1),
+            "{derated:?}"
+        );
+        assert!(derated.iter().filter(|o| o.0 == 20.0).count() > 40);
+        assert_eq!(run(Some(f64::NAN)), free);
+        assert!(run(Some(-5.0)).iter().all(|o| o.0 == 0.0));
+    }
+
+    /// No start on an engine status that is lost; lost while cranking, the safe state.
+    #[test]
+    fn a_lost_engine_status_stops_a_start() {
+        let mut e = ecu();
+        let lost = EcuInputs {
+            engine_status_lost: true,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        for _ in 0..10 {
+            assert_eq!(e.step(&lost, 1e-3).state, EcuState::Standby);
+        }
+        assert_eq!(
+            e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3).state,
+            EcuState::Cranking
+        );
+        let o = e.step(&lost, 1e-3);
+        assert_eq!((o.state, o.torque_request_nm), (EcuState::SafeState, 0.0));
+        assert_eq!(e.safe_reason(), Some(SafeReason::EngineStatusLost));
     }
 
     /// A running engine whose status merely timed out is not "stalled": no BSG restart (which

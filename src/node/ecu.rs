@@ -272,6 +272,8 @@ impl EcuNode {
             intrusion,
             command,
             drive: Some(self.drive_inputs(t_s)),
+            // The inverter's derating, as last accepted.
+            torque_available_nm: read(mon, roles, R::TorqueAvailable),
             engine_status_lost,
         };
         // A controller that went bus-off: disarm (the runner then sends the disarm sequence,
