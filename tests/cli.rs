@@ -879,3 +879,55 @@ fn dbc_encode_refuses_a_counter_its_scheme_never_sends() {
         ]),
     );
 }
+
+/// `--arm` on a bus nothing answers: arming neither succeeds nor, with `arming.timeout_s` beyond
+/// the run, times out; the run must not end "done" unarmed (exit 0), and a refusal names the
+/// preconditions it lacked. Over a UDP multicast bus of its own (skipped where the host routes
+/// no multicast).
+#[test]
+fn a_run_that_ends_unarmed_after_arm_fails_naming_the_preconditions() {
+    let port = 41000 + (std::process::id() % 20000) as u16;
+    let bus = format!("udp:239.74.163.2:{port}");
+    let out = tmpdir("ended-unarmed");
+    let run = |timeout: &str| {
+        bin()
+            .args([
+                "ecu",
+                "--config",
+                "config/engine-start.toml",
+                "--iface",
+                &bus,
+            ])
+            .args([
+                "--require-arming",
+                "--arm",
+                "--confirm",
+                &bus,
+                "--duration-s",
+                "0.3",
+            ])
+            .args(["--set", &format!("arming.timeout_s={timeout}"), "--out"])
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = run("3");
+    let err = String::from_utf8_lossy(&o.stderr);
+    // Exit 2 is an error at start-up: here only the bus failing to open.
+    if o.status.code() == Some(2) {
+        eprintln!("skipped: the UDP multicast bus does not open here: {err}");
+        return;
+    }
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the run ended before the ECU armed") && err.contains("engine-status (0)"),
+        "{err}"
+    );
+    let o = run("0.1");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("`disarmed` (preconditions-not-met: ") && err.contains("status-at-cycle (0)"),
+        "{err}"
+    );
+}

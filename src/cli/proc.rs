@@ -20,6 +20,7 @@ use bsg_hil::node::plant::PlantNode;
 use bsg_hil::node::Resolved;
 use bsg_hil::rt::process::{self, ProcessConfig, ProcessOutcome, Signals, Start};
 use bsg_hil::rt::report::ProcessReport;
+use bsg_hil::rt::runner::LoopExit;
 use bsg_hil::rt::RtSettings;
 use bsg_hil::trace::{self, TraceRecord};
 
@@ -363,7 +364,43 @@ pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
         release_s: o.node.ecu.release_time_s(),
         node: o.node.report(),
     };
+    // Why the loop ended, for the error line: a disarm's reason; a run that ended while arming
+    // still waited is a refusal too (never "done" unarmed after --arm).
+    let a = &f.node.arming;
+    let unmet = || {
+        a.preconditions
+            .iter()
+            .filter(|p| !p.1)
+            .map(|p| match p.2 {
+                Some(v) => format!("{} ({v})", p.0),
+                None => p.0.clone(),
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let ended_unarmed = a.mode == bsg_hil::node::arming::ArmingMode::Confirmed
+        && a.armed_at_s.is_none()
+        && !a.refused
+        && o.task.exit == LoopExit::EndOfScenario;
+    let why = match (&f.node.disarm_reason, ended_unarmed) {
+        (_, true) => Some(format!(
+            "the run ended before the ECU armed (arming.timeout_s is longer): preconditions \
+             not met: {}",
+            unmet()
+        )),
+        (Some(r), _) if a.refused => Some(format!("{r}: {}", unmet())),
+        (Some(r), _) => Some(r.clone()),
+        (None, _) => None,
+    };
     finish(f, &o)
+        .map_err(|e| match &why {
+            Some(w) => anyhow::anyhow!("{e} ({w})"),
+            None => e,
+        })
+        .and_then(|()| match why {
+            Some(w) if ended_unarmed => bail!("ecu: {w}"),
+            _ => Ok(()),
+        })
 }
 
 /// A quick check that a bus can be opened and read (the bench, before it spawns anything).
