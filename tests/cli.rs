@@ -399,7 +399,12 @@ fn roles_that_the_dbc_cannot_serve_exit_2_naming_role_and_dbc() {
     );
     fails_with_2(
         &["sim", cfg, "--set", "bus.dbc=nowhere.dbc"],
-        &["nowhere.dbc", "cannot read"],
+        &[
+            "nowhere.dbc",
+            "cannot read",
+            "key `bus.dbc`",
+            "engine-start.toml",
+        ],
     );
     // A role in a message the other node sends: both would transmit INV_Status.
     fails_with_2(

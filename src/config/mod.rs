@@ -136,9 +136,20 @@ impl Scenario {
             key: "bus.dbc".into(),
             message: "no DBC file".into(),
         })?;
-        let mut db = crate::dbc::Database::load(first)?;
+        // A file that cannot be read is a wrong path in the scenario: named with its key.
+        let load = |f: &std::path::Path| {
+            crate::dbc::Database::load(f).map_err(|e| match e {
+                crate::dbc::DbcError::Io { .. } => DbcLoadError::Config(ConfigError::Key {
+                    file: self.source.clone(),
+                    key: "bus.dbc".into(),
+                    message: format!("{e} (paths are relative to the file that sets them)"),
+                }),
+                e => DbcLoadError::Dbc(e),
+            })
+        };
+        let mut db = load(first)?;
         for f in files {
-            db.merge(crate::dbc::Database::load(f)?)?;
+            db.merge(load(f)?)?;
         }
         db.apply_e2e(&self.bus.e2e)
             .map_err(|(key, message)| ConfigError::Key {
