@@ -936,3 +936,35 @@ fn a_run_that_ends_unarmed_after_arm_fails_naming_the_preconditions() {
         "{err}"
     );
 }
+
+/// An envelope that cannot act as named is warned of: a torque limit above the inverter's
+/// (never acts), an overspeed cut below the start's own BSG speed (the torque cycles at it).
+#[test]
+fn an_envelope_that_cannot_act_as_named_is_warned_of() {
+    let out = tmpdir("envelope-warnings");
+    let run = |sets: &[&str]| {
+        let mut c = bin();
+        c.args(["sim", "config/vendor-inverter.toml", "--out"])
+            .arg(&out);
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        let o = c.output().unwrap();
+        assert_eq!(o.status.code(), Some(0), "{o:?}");
+        // The run's line and its warnings go to stdout.
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let text = run(&[
+        "envelope.max_torque_nm=500",
+        "envelope.max_bsg_speed_rpm=1500",
+    ]);
+    assert!(
+        text.contains("envelope.max_torque_nm = 500 N m is above inverter.max_torque_nm = 75"),
+        "{text}"
+    );
+    assert!(
+        text.contains("envelope.max_bsg_speed_rpm = 1500 rpm is below the start's own BSG speed"),
+        "{text}"
+    );
+    assert!(!run(&[]).contains("envelope."));
+}

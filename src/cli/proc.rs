@@ -340,6 +340,9 @@ fn arming_mode(a: &EcuArgs, spec: &BusSpec, s: &Scenario) -> anyhow::Result<Armi
 pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
     let sig = Signals::catch()?;
     let l = load(&a.args)?;
+    for w in l.s.envelope_warnings() {
+        tracing::warn!("{w}");
+    }
     let mode = arming_mode(&a, &l.spec, &l.s)?;
     let args = a.args;
     let kind = a.tuning.unwrap_or(l.s.ecu.tuning);

@@ -219,6 +219,31 @@ impl Scenario {
         Ok(())
     }
 
+    /// What in `[envelope]` cannot do what its name suggests: a torque limit above the
+    /// inverter's (it never acts: the ECU keeps to `inverter.max_torque_nm` already), an
+    /// overspeed cut below the start's own crank speed at the BSG (the torque then cycles on and
+    /// off at the limit).
+    pub fn envelope_warnings(&self) -> Vec<String> {
+        let e = &self.envelope;
+        let mut w = Vec::new();
+        if let Some(m) = e.max_torque_nm.filter(|&m| m > self.inverter.max_torque_nm) {
+            w.push(format!(
+                "envelope.max_torque_nm = {m} N m is above inverter.max_torque_nm = {} N m: it \
+                 never acts (the ECU already keeps to the inverter's)",
+                self.inverter.max_torque_nm
+            ));
+        }
+        let start_rpm = self.ecu.start.crank_speed_rpm * self.ratio();
+        if let Some(n) = e.max_bsg_speed_rpm.filter(|&n| n < start_rpm) {
+            w.push(format!(
+                "envelope.max_bsg_speed_rpm = {n} rpm is below the start's own BSG speed \
+                 ({start_rpm:.0} rpm: ecu.start.crank_speed_rpm x the belt ratio): the overspeed \
+                 cut stops the start and the torque cycles on and off at the limit"
+            ));
+        }
+        w
+    }
+
     /// Belt ratio i = r_ICE / r_BSG.
     pub fn ratio(&self) -> f64 {
         self.engine.pulley_radius_m / self.bsg.pulley_radius_m

@@ -732,6 +732,7 @@ pub fn run_logged(
             running_at_end: po.engine_state == Some(EngineState::Running),
         },
     );
+    summary.warnings.extend(s.envelope_warnings());
     if (loop_delay_s - s.ecu.loop_delay_s).abs() > 0.5 * h {
         summary.warnings.push(format!(
             "ecu.loop_delay_s = {} s (used for T_sigma) but the link gives {} s",
