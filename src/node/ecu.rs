@@ -99,9 +99,11 @@ pub struct EcuNode {
     feedback_valid: bool,
     /// The engine's status has been usable once.
     engine_seen: bool,
-    /// Until when a status never received is not yet lost (the node's start plus the longest
-    /// timeout of the engine roles' messages).
-    engine_grace_until_s: f64,
+    /// The longest timeout of the engine roles' messages: a status never received is lost
+    /// this long after the node's first cycle.
+    engine_grace_s: f64,
+    /// The node's first cycle.
+    first_io_s: Option<f64>,
     plaus: SpeedPlausibility,
     first_implausible: Option<Implausible>,
     arming: Arming,
@@ -181,12 +183,12 @@ impl EcuNode {
             last: None,
             feedback_valid: false,
             engine_seen: false,
-            engine_grace_until_s: t0_s
-                + [RoleId::CrankSpeed, RoleId::EngineState]
-                    .iter()
-                    .filter_map(|&r| roles.get(r))
-                    .map(|b| db.messages[b.at.msg].timeout_s.unwrap_or(ENGINE_TIMEOUT_S))
-                    .fold(0.0, f64::max),
+            first_io_s: None,
+            engine_grace_s: [RoleId::CrankSpeed, RoleId::EngineState]
+                .iter()
+                .filter_map(|&r| roles.get(r))
+                .map(|b| db.messages[b.at.msg].timeout_s.unwrap_or(ENGINE_TIMEOUT_S))
+                .fold(0.0, f64::max),
             plaus: SpeedPlausibility::new(p.safety),
             first_implausible: None,
             stats: EcuNodeStats::default(),
@@ -252,8 +254,9 @@ impl EcuNode {
         let engine_status = usable(mon, roles, R::CrankSpeed, t_s, true)
             && usable(mon, roles, R::EngineState, t_s, true);
         self.engine_seen |= engine_status;
+        let since_start_s = t_s - *self.first_io_s.get_or_insert(t_s);
         let engine_status_lost =
-            !engine_status && (self.engine_seen || t_s >= self.engine_grace_until_s);
+            !engine_status && (self.engine_seen || since_start_s >= self.engine_grace_s);
         self.feedback_valid = feedback_valid;
         if !feedback_valid {
             self.stats.feedback_invalid_steps += 1;
