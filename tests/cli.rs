@@ -968,3 +968,74 @@ fn an_envelope_that_cannot_act_as_named_is_warned_of() {
     );
     assert!(!run(&[]).contains("envelope."));
 }
+
+/// `--start-from-stdin` takes `START_NS [END_NS]` (CLOCK_MONOTONIC): with an end, the process
+/// runs to that instant, not for its scenario's duration from a start that came late (a
+/// restarted ECU that outlived the plant timed its status out). An end before the start is
+/// refused. Over a UDP multicast bus (skipped where it does not open).
+#[test]
+fn a_start_from_stdin_may_carry_the_end() {
+    use std::io::{BufRead, BufReader, Write};
+    let port = 42000 + (std::process::id() % 20000) as u16;
+    let bus = format!("udp:239.74.163.2:{port}");
+    let out = tmpdir("start-end");
+    let now_ns = || {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid timespec to write into.
+        unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+        ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+    };
+    let run = |line: &dyn Fn() -> String| {
+        let mut c = bin()
+            .args([
+                "ecu",
+                "--config",
+                "config/engine-start.toml",
+                "--iface",
+                &bus,
+            ])
+            .args(["--start-from-stdin", "--out"])
+            .arg(&out)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        BufReader::new(c.stdout.take().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+        if first.trim() == "READY" {
+            writeln!(c.stdin.take().unwrap(), "{}", line()).unwrap();
+        }
+        let o = c.wait_with_output().unwrap();
+        (
+            first,
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (first, code, err) = run(&|| {
+        let t0 = now_ns() + 50_000_000;
+        format!("{t0} {}", t0 + 200_000_000)
+    });
+    if first.trim() != "READY" {
+        eprintln!("skipped: the UDP multicast bus does not open here: {err}");
+        return;
+    }
+    assert_eq!(code, Some(0), "{err}");
+    let rep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ecu-report.json")).unwrap())
+            .unwrap();
+    // The last cycle within one of the end (the scenario's own duration is 0.8 s).
+    let last = rep["last_t_s"].as_f64().unwrap();
+    assert!((last - 0.2).abs() <= 0.0015, "{last}");
+    let (_, code, err) = run(&|| {
+        let t0 = now_ns() + 50_000_000;
+        format!("{t0} {}", t0 - 1)
+    });
+    assert_ne!(code, Some(0), "{err}");
+}

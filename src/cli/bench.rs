@@ -208,8 +208,11 @@ fn restart_ecu(
     wait_ready("restarted ECU", &mut child)?;
     let now = rt::now_ns();
     let t0 = planned.max(now + cycle_ns - (now - start_ns).rem_euclid(cycle_ns));
+    // And the scenario's end: started later than planned (a slow spawn), it must still end
+    // with the plant, not outlive it by the delay and time its status out.
+    let end_ns = start_ns + (duration_s * 1e9).round() as i64;
     let mut stdin = child.stdin.take().context("child stdin")?;
-    writeln!(stdin, "{t0}")?;
+    writeln!(stdin, "{t0} {end_ns}")?;
     Ok(child)
 }
 

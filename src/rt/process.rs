@@ -50,7 +50,9 @@ pub enum Start {
     At(i64),
     /// This long after the loop is ready.
     AfterReady(i64),
-    /// Orchestrated: print `READY` on stdout once ready, read the start time (ns) from stdin.
+    /// Orchestrated: print `READY` on stdout once ready, read the start time (ns) from stdin,
+    /// optionally followed by the end time (CLOCK_MONOTONIC ns; it replaces `end_s`): a process
+    /// started late then still ends with the others.
     Stdin,
 }
 
@@ -122,7 +124,7 @@ where
 {
     let stop = Arc::new(AtomicBool::new(false));
     let (ready_tx, ready_rx) = mpsc::channel::<()>();
-    let (start_tx, start_rx) = mpsc::channel::<i64>();
+    let (start_tx, start_rx) = mpsc::channel::<(i64, Option<i64>)>();
     let (mut trace, mut trace_rx) = RingSink::<TraceRecord>::new(cfg.trace_capacity.max(1));
     let (mut events, mut events_rx) = RingSink::<Event>::new(4096);
     let stop_rt = stop.clone();
@@ -136,11 +138,11 @@ where
             let mut bus = bus;
             let warnings = apply(&rt_settings);
             let _ = ready_tx.send(());
-            let start_ns = start_rx.recv().unwrap_or_else(|_| now_ns());
+            let (start_ns, end_at_ns) = start_rx.recv().unwrap_or_else(|_| (now_ns(), None));
             node.clock_origin(start_ns);
             let run_cfg = RunConfig {
                 start_ns,
-                end_s,
+                end_s: end_at_ns.map_or(end_s, |e| Some((e - start_ns) as f64 * 1e-9)),
                 bus_fail_s,
                 ..RunConfig::default()
             };
@@ -176,19 +178,22 @@ where
         });
     }
     let start = match cfg.start {
-        Start::At(t) => t,
-        Start::AfterReady(d) => now_ns() + d,
+        Start::At(t) => (t, None),
+        Start::AfterReady(d) => (now_ns() + d, None),
         Start::Stdin => {
             println!("READY");
             std::io::stdout().flush()?;
             let mut line = String::new();
             std::io::stdin().read_line(&mut line)?;
-            match line.trim().parse::<i64>() {
-                Ok(t) => t,
-                Err(_) => {
+            // `START_NS` or `START_NS END_NS`.
+            let nums: Vec<Option<i64>> = line.split_whitespace().map(|w| w.parse().ok()).collect();
+            match nums.as_slice() {
+                [Some(t)] => (*t, None),
+                [Some(t), Some(e)] if e > t => (*t, Some(*e)),
+                _ => {
                     // Stop at once: the loop still deactivates (it has sent nothing yet).
                     stop.store(true, Ordering::SeqCst);
-                    let _ = start_tx.send(now_ns());
+                    let _ = start_tx.send((now_ns(), None));
                     let _ = handle.join();
                     return Err(ProcessError::BadStart(line.trim().to_string()));
                 }

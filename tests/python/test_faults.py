@@ -438,7 +438,10 @@ def test_ecu_killed_and_restarted_inverter_safe_until_re_enabled(runs):
     assert all(v["TorqueReq"] == 0 for t, v in new_reqs if t < start)
     # Re-enabled by the re-arm sequence, then the engine starts again and idles.
     e = r["ecu"]
-    assert e["states_s"]["rearming"] > 0 and e["node"]["safe_entries"] == 0
+    assert e["states_s"]["rearming"] > 0
+    # To the end: the restarted ECU ends with the plant (its start line carries the end), so
+    # no status times out after the plant stopped.
+    assert_no_safe_entry(r)
     assert any(v["TorqueReq"] != 0 for t, v in new_reqs if t > start)
     assert b[-1][1]["InvState"] != 4
     assert r["summary"]["idle_held"], "the engine runs at idle at the end"
