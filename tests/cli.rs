@@ -885,24 +885,29 @@ fn dbc_encode_refuses_a_counter_its_scheme_never_sends() {
     );
 }
 
+/// A UDP multicast bus of this test process's own (`base` keeps two tests apart) and `bsg-hil
+/// ecu` on it with the engine start.
+fn ecu_on_udp(base: u16) -> (String, impl Fn() -> Command) {
+    let port = base + (std::process::id() % 20000) as u16;
+    let bus = format!("udp:239.74.163.2:{port}");
+    let b = bus.clone();
+    (bus, move || {
+        let mut c = bin();
+        c.args(["ecu", "--config", "config/engine-start.toml", "--iface", &b]);
+        c
+    })
+}
+
 /// `--arm` on a bus nothing answers: arming neither succeeds nor, with `arming.timeout_s` beyond
 /// the run, times out; the run must not end "done" unarmed (exit 0), and a refusal names the
 /// preconditions it lacked. Over a UDP multicast bus of its own (skipped where the host routes
 /// no multicast).
 #[test]
 fn a_run_that_ends_unarmed_after_arm_fails_naming_the_preconditions() {
-    let port = 41000 + (std::process::id() % 20000) as u16;
-    let bus = format!("udp:239.74.163.2:{port}");
+    let (bus, ecu) = ecu_on_udp(41000);
     let out = tmpdir("ended-unarmed");
     let run = |timeout: &str| {
-        bin()
-            .args([
-                "ecu",
-                "--config",
-                "config/engine-start.toml",
-                "--iface",
-                &bus,
-            ])
+        ecu()
             .args([
                 "--require-arming",
                 "--arm",
@@ -976,8 +981,7 @@ fn an_envelope_that_cannot_act_as_named_is_warned_of() {
 #[test]
 fn a_start_from_stdin_may_carry_the_end() {
     use std::io::{BufRead, BufReader, Write};
-    let port = 42000 + (std::process::id() % 20000) as u16;
-    let bus = format!("udp:239.74.163.2:{port}");
+    let (_, ecu) = ecu_on_udp(42000);
     let out = tmpdir("start-end");
     let now_ns = || {
         let mut ts = libc::timespec {
@@ -989,14 +993,7 @@ fn a_start_from_stdin_may_carry_the_end() {
         ts.tv_sec * 1_000_000_000 + ts.tv_nsec
     };
     let run = |line: &dyn Fn() -> String| {
-        let mut c = bin()
-            .args([
-                "ecu",
-                "--config",
-                "config/engine-start.toml",
-                "--iface",
-                &bus,
-            ])
+        let mut c = ecu()
             .args(["--start-from-stdin", "--out"])
             .arg(&out)
             .stdin(std::process::Stdio::piped())

@@ -189,6 +189,20 @@ def test_a_fault_file_that_tests_nothing_fails_its_point(bsg_hil, root, tmp_path
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
+def grid_and_plot(bsg_hil, root, tmp_path, name, grid, y):
+    """Runs the engine start over `grid` (a grid file's text) into tmp_path/name and plots `y`
+    against the belt stiffness, a line per tuning; both must succeed. The run's directory."""
+    g, out = tmp_path / f"{name}.toml", tmp_path / name
+    g.write_text(grid)
+    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(g), "--out", str(out)],
+                       cwd=root, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    p = subprocess.run([str(bsg_hil), "sweep", "plot", str(out), "--y", y, "--x", "belt.stiffness_n_m",
+                        "--by", "ecu.tuning"], cwd=root, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
 def legend_clear(svg, n_points):
     """No data point of a sweep plot under (or within 3 px of) its legend's box."""
     box = re.search(r'<rect x="(\d+)" y="(\d+)" width="(\d+)" height="(\d+)" opacity="1" fill="none" '
@@ -231,29 +245,19 @@ def test_a_fault_axis_and_a_plot(bsg_hil, root, tmp_path):
     legend_clear(svg, 6)
     # A grid whose top-right point sat under the legend's box (active damping's start at the
     # stiffest belt is its slowest): the plot leaves headroom above the data for the legend.
-    h = tmp_path / "h.toml"
-    h.write_text('[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n'
-                 '[[axis]]\nkey = "belt.stiffness_n_m"\nrange = { from = 30000, to = 90000, steps = 4 }\n')
-    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(h), "--out", str(tmp_path / "h")],
-                       cwd=root, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    p = subprocess.run([str(bsg_hil), "sweep", "plot", str(tmp_path / "h"), "--y", "t_750rpm_s", "--x",
-                        "belt.stiffness_n_m", "--by", "ecu.tuning"], cwd=root, capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
-    legend_clear((tmp_path / "h" / "plot-t_750rpm_s.svg").read_text(), 8)
+    h = grid_and_plot(bsg_hil, root, tmp_path, "h",
+                      '[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n'
+                      '[[axis]]\nkey = "belt.stiffness_n_m"\nrange = { from = 30000, to = 90000, steps = 4 }\n',
+                      "t_750rpm_s")
+    legend_clear((h / "plot-t_750rpm_s.svg").read_text(), 8)
     p = subprocess.run([str(bsg_hil), "sweep", "plot", str(d), "--y", "start_vibration_nm", "--x", "belt.stiffness_n_m"],
                        cwd=root, capture_output=True, text=True)
     assert p.returncode == 2 and "also vary in" in p.stderr, p.stderr
     # A key zipped with x takes one value per x: no ambiguity, nothing to hold.
-    z = tmp_path / "z.toml"
-    z.write_text('[[axis]]\nzip = { "belt.stiffness_n_m" = [33264.0, 61776.0], "belt.damping_n_s_m" = [13.0, 7.0] }\n'
-                 '[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n')
-    p = subprocess.run([str(bsg_hil), "sweep", "config/engine-start.toml", "--grid", str(z), "--out", str(tmp_path / "z")],
-                       cwd=root, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stderr
-    p = subprocess.run([str(bsg_hil), "sweep", "plot", str(tmp_path / "z"), "--y", "start_vibration_nm",
-                        "--x", "belt.stiffness_n_m", "--by", "ecu.tuning"], cwd=root, capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
+    grid_and_plot(bsg_hil, root, tmp_path, "z",
+                  '[[axis]]\nzip = { "belt.stiffness_n_m" = [33264.0, 61776.0], "belt.damping_n_s_m" = [13.0, 7.0] }\n'
+                  '[[axis]]\nkey = "ecu.tuning"\nvalues = ["stiff", "active-damping"]\n',
+                  "start_vibration_nm")
     # --where compares numbers as numbers; a value no row has is said as such.
     p = subprocess.run([str(bsg_hil), "sweep", "plot", str(d), "--y", "t_750rpm_s", "--x", "ecu.loop_delay_s",
                         "--by", "ecu.tuning", "--where", "belt.stiffness_n_m=47520"], cwd=root, capture_output=True, text=True)
