@@ -52,6 +52,11 @@ fn cfg(scheme: Scheme) -> E2eConfig {
         init: 0,
         bytes: None,
         max_delta: None,
+        poly: None,
+        xor_out: None,
+        reflect: None,
+        data_id_bytes: None,
+        data_id_at: None,
     }
 }
 
@@ -244,6 +249,36 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
                 ..cfg(Scheme::Crc8Autosar)
             },
             "bus.e2e.P.checksum",
+        ),
+        // A generic CRC-8 needs its polynomial, an odd one; its keys belong to it alone.
+        (cfg(Scheme::Crc8), "bus.e2e.P.poly"),
+        (
+            E2eConfig {
+                poly: Some(0xB8),
+                ..cfg(Scheme::Crc8)
+            },
+            "bus.e2e.P.poly",
+        ),
+        (
+            E2eConfig {
+                poly: Some(0x07),
+                ..cfg(Scheme::Crc8Autosar)
+            },
+            "bus.e2e.P.poly",
+        ),
+        (
+            E2eConfig {
+                reflect: Some(true),
+                ..cfg(Scheme::Xor)
+            },
+            "bus.e2e.P.reflect",
+        ),
+        (
+            E2eConfig {
+                data_id_at: Some(e2e::DataIdAt::End),
+                ..cfg(Scheme::Crc8SaeJ1850)
+            },
+            "bus.e2e.P.data_id_at",
         ),
     ] {
         let mut d = base.clone();

@@ -211,6 +211,7 @@ fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
                 e2e::Scheme::Crc8SaeJ1850 | e2e::Scheme::Crc8Autosar | e2e::Scheme::AutosarP1 => {
                     format!("{} {:#06x}", m.e2e.scheme.name(), m.e2e.data_id)
                 }
+                e2e::Scheme::Crc8 => format!("crc8 poly {:#04x}", m.e2e.crc8.poly),
                 sch => sch.name().to_string(),
             },
             m.transmitter.as_deref().unwrap_or("-")

@@ -371,6 +371,8 @@ pub const BOUNDS: &[Bound] = &[
         "frames to synchronise",
     ),
     b("bus.e2e.*.init", 0.0, 255.0, "a byte"),
+    b("bus.e2e.*.poly", 1.0, 255.0, "a CRC-8 polynomial (a byte)"),
+    b("bus.e2e.*.xor_out", 0.0, 255.0, "a byte"),
     b(
         "bus.e2e.*.bytes[*]",
         0.0,

@@ -9,6 +9,7 @@
 //! | `crc8-autosar` | CRC-8/AUTOSAR "H2F" (poly 0x2F, init 0xFF, final XOR 0xFF), same layout | modulo 2^width |
 //! | `autosar-p1` | AUTOSAR E2E profile 1: CRC-8 SAE J1850 chained over the data ID (mode `both`, `low`, `alt` or `nibble`) and the data, i.e. register start 0x00, no final XOR | 0..14 (4 bits; 15 is invalid) |
 //! | `autosar-p2` | AUTOSAR E2E profile 2: CRC-8/AUTOSAR over the covered bytes, then `data_id_list[counter]` | 0..15 |
+//! | `crc8` | any CRC-8 of the Rocksoft model ([`Crc8Model`]: `poly`, `init`, `xor_out`, `reflect`, as the reveng catalogue gives them) over the data ID's bytes (none, low-high, high-low, low; before or after the data) and the covered bytes | modulo 2^width |
 //!
 //! The covered bytes are every byte of the frame but the checksum's, or the configured range.
 //! The checksum is a plain unsigned byte-aligned 8-bit signal; the counter a plain unsigned signal
@@ -90,6 +91,8 @@ pub enum Scheme {
     AutosarP1,
     /// AUTOSAR E2E profile 2.
     AutosarP2,
+    /// A CRC-8 of the Rocksoft model by its parameters ([`Crc8Model`]).
+    Crc8,
 }
 
 impl Scheme {
@@ -103,6 +106,7 @@ impl Scheme {
             Scheme::Crc8Autosar => "crc8-autosar",
             Scheme::AutosarP1 => "autosar-p1",
             Scheme::AutosarP2 => "autosar-p2",
+            Scheme::Crc8 => "crc8",
         }
     }
     /// Whether it has a checksum.
@@ -126,6 +130,119 @@ pub enum DataIdMode {
     Nibble,
 }
 
+/// Which bytes of the data ID a `crc8` feeds into its register, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DataIdBytes {
+    /// No data ID.
+    #[default]
+    None,
+    /// Low byte, then high byte (as `crc8-sae-j1850` and `crc8-autosar` do).
+    LowHigh,
+    /// High byte, then low byte.
+    HighLow,
+    /// The low byte only.
+    Low,
+}
+
+/// Where a `crc8` feeds the data ID: before the data or after it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DataIdAt {
+    /// Before the covered bytes.
+    #[default]
+    Start,
+    /// After them (as profile 2 appends its data ID).
+    End,
+}
+
+/// A CRC-8 by the parameters of the Rocksoft model (Williams, "A painless guide to CRC error
+/// detection algorithms"), as the reveng catalogue lists every published CRC: the register
+/// starts at `init`, each byte is reflected first when `reflect` (refin), the register is
+/// reflected at the end when `reflect` (refout; the two are equal for every CRC-8 of the
+/// catalogue), then XORed with `xor_out`. E.g. CRC-8/SAE-J1850 is (0x1D, 0xFF, 0xFF, false),
+/// CRC-8/ROHC (0x07, 0xFF, 0x00, true).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Crc8Model {
+    /// The generator polynomial without its x^8 term (MSB first, as the catalogue writes it).
+    pub poly: u8,
+    /// The register's start value.
+    pub init: u8,
+    /// XORed into the result.
+    pub xor_out: u8,
+    /// Input bytes and result reflected.
+    pub reflect: bool,
+    /// The data ID's bytes fed, in order.
+    pub data_id_bytes: DataIdBytes,
+    /// Before or after the data.
+    pub data_id_at: DataIdAt,
+}
+
+impl Crc8Model {
+    /// One byte into the register (bitwise, MSB first; the byte reflected first when
+    /// `reflect`).
+    #[inline]
+    fn feed(&self, mut reg: u8, bytes: &[u8]) -> u8 {
+        for &b in bytes {
+            reg ^= if self.reflect { b.reverse_bits() } else { b };
+            for _ in 0..8 {
+                reg = if reg & 0x80 != 0 {
+                    (reg << 1) ^ self.poly
+                } else {
+                    reg << 1
+                };
+            }
+        }
+        reg
+    }
+
+    /// The register's final value as the checksum: reflected when `reflect`, then XORed.
+    #[inline]
+    fn finish(&self, reg: u8) -> u8 {
+        (if self.reflect {
+            reg.reverse_bits()
+        } else {
+            reg
+        }) ^ self.xor_out
+    }
+
+    /// The CRC of a byte string alone (no data ID): the catalogue's `check` over
+    /// `b"123456789"`.
+    pub fn crc(&self, bytes: &[u8]) -> u8 {
+        self.finish(self.feed(self.init, bytes))
+    }
+
+    /// The data ID's bytes this model feeds (buffer, count).
+    pub fn id_bytes(&self, data_id: u16) -> ([u8; 2], usize) {
+        let [lo, hi] = data_id.to_le_bytes();
+        match self.data_id_bytes {
+            DataIdBytes::None => ([0, 0], 0),
+            DataIdBytes::LowHigh => ([lo, hi], 2),
+            DataIdBytes::HighLow => ([hi, lo], 2),
+            DataIdBytes::Low => ([lo, 0], 1),
+        }
+    }
+
+    /// The lookup table of its register update: `reg = t[reg ^ byte]`, in the reflected
+    /// register's domain when `reflect` (start `init.reverse_bits()`, no reflection at the
+    /// end), the plain one otherwise.
+    pub(super) fn table(&self) -> [u8; 256] {
+        if !self.reflect {
+            return table(self.poly);
+        }
+        let rpoly = self.poly.reverse_bits();
+        let mut t = [0u8; 256];
+        for (i, e) in t.iter_mut().enumerate() {
+            let mut c = i as u8;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { (c >> 1) ^ rpoly } else { c >> 1 };
+            }
+            *e = c;
+        }
+        t
+    }
+}
+
 /// A message's protection as compiled: scheme, signals, parameters. Fixed-size (read in the
 /// cycle).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -146,6 +263,8 @@ pub struct E2eSpec {
     pub max_delta: Option<u8>,
     /// Bit width of the counter signal.
     pub counter_bits: u8,
+    /// Scheme `crc8`'s parameters.
+    pub crc8: Crc8Model,
 }
 
 impl Default for E2eSpec {
@@ -159,6 +278,7 @@ impl Default for E2eSpec {
             covered: None,
             max_delta: None,
             counter_bits: 4,
+            crc8: Crc8Model::default(),
         }
     }
 }
@@ -185,9 +305,24 @@ pub struct E2eConfig {
     /// Profile 2's data ID list: 16 bytes, one per counter value.
     #[serde(default)]
     pub data_id_list: Option<Vec<u8>>,
-    /// XOR: start value.
+    /// XOR: start value; `crc8`: the register's start value.
     #[serde(default)]
     pub init: u8,
+    /// `crc8`: the generator polynomial without its x^8 term (required).
+    #[serde(default)]
+    pub poly: Option<u8>,
+    /// `crc8`: XORed into the result (default 0).
+    #[serde(default)]
+    pub xor_out: Option<u8>,
+    /// `crc8`: input bytes and result reflected (default false).
+    #[serde(default)]
+    pub reflect: Option<bool>,
+    /// `crc8`: the data ID's bytes fed (default `low-high` with a `data_id`, `none` without).
+    #[serde(default)]
+    pub data_id_bytes: Option<DataIdBytes>,
+    /// `crc8`: the data ID before or after the data (default `start`).
+    #[serde(default)]
+    pub data_id_at: Option<DataIdAt>,
     /// Covered bytes `[from, to)` (default: every byte but the checksum's).
     #[serde(default)]
     pub bytes: Option<[usize; 2]>,
@@ -263,6 +398,19 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
             let c = run(&H2F, run(&H2F, 0xFF, a), b);
             run(&H2F, c, &[e.data_id_list[usize::from(counter & 0x0F)]]) ^ 0xFF
         }
+        Scheme::Crc8 => {
+            let c = &e.crc8;
+            let (id, k) = c.id_bytes(e.data_id);
+            let mut r = c.init;
+            if c.data_id_at == DataIdAt::Start {
+                r = c.feed(r, &id[..k]);
+            }
+            r = c.feed(c.feed(r, a), b);
+            if c.data_id_at == DataIdAt::End {
+                r = c.feed(r, &id[..k]);
+            }
+            c.finish(r)
+        }
         Scheme::None | Scheme::Counter => return None,
     })
 }
@@ -337,6 +485,121 @@ mod tests {
             (&[0xFF, 0xFF, 0xFF, 0xFF][..], 0x6C),
         ] {
             assert_eq!(crc8_autosar(data), crc, "{data:02X?}");
+        }
+    }
+
+    fn model(poly: u8, init: u8, xor_out: u8, reflect: bool) -> Crc8Model {
+        Crc8Model {
+            poly,
+            init,
+            xor_out,
+            reflect,
+            ..Crc8Model::default()
+        }
+    }
+
+    #[test]
+    fn crc8_models_give_the_catalogue_check_values() {
+        // The reveng CRC catalogue (as the crc-catalog crate carries it): every CRC-8 with its
+        // check over "123456789", reflected ones among them.
+        for (name, poly, init, xor_out, reflect, check) in [
+            ("AUTOSAR", 0x2F, 0xFF, 0xFF, false, 0xDF),
+            ("BLUETOOTH", 0xA7, 0x00, 0x00, true, 0x26),
+            ("CDMA2000", 0x9B, 0xFF, 0x00, false, 0xDA),
+            ("DARC", 0x39, 0x00, 0x00, true, 0x15),
+            ("DVB-S2", 0xD5, 0x00, 0x00, false, 0xBC),
+            ("GSM-A", 0x1D, 0x00, 0x00, false, 0x37),
+            ("HITAG", 0x1D, 0xFF, 0x00, false, 0xB4),
+            ("I-432-1", 0x07, 0x00, 0x55, false, 0xA1),
+            ("I-CODE", 0x1D, 0xFD, 0x00, false, 0x7E),
+            ("LTE", 0x9B, 0x00, 0x00, false, 0xEA),
+            ("MAXIM-DOW", 0x31, 0x00, 0x00, true, 0xA1),
+            ("MIFARE-MAD", 0x1D, 0xC7, 0x00, false, 0x99),
+            ("NRSC-5", 0x31, 0xFF, 0x00, false, 0xF7),
+            ("OPENSAFETY", 0x2F, 0x00, 0x00, false, 0x3E),
+            ("ROHC", 0x07, 0xFF, 0x00, true, 0xD0),
+            ("SAE-J1850", 0x1D, 0xFF, 0xFF, false, 0x4B),
+            ("SMBUS", 0x07, 0x00, 0x00, false, 0xF4),
+            ("TECH-3250", 0x1D, 0xFF, 0x00, true, 0x97),
+            ("WCDMA", 0x9B, 0x00, 0x00, true, 0x25),
+        ] {
+            let m = model(poly, init, xor_out, reflect);
+            assert_eq!(m.crc(b"123456789"), check, "CRC-8/{name}");
+            // The table's update is the bitwise one (the compiled message's fast path).
+            let t = m.table();
+            let mut r = if reflect { init.reverse_bits() } else { init };
+            for &b in b"123456789" {
+                r = t[(r ^ b) as usize];
+            }
+            assert_eq!(r ^ xor_out, check, "CRC-8/{name} by its table");
+        }
+    }
+
+    #[test]
+    fn crc8_models_of_the_named_schemes_give_their_checksums() {
+        let db =
+            crate::dbc::Database::load(std::path::Path::new("tests/dbc/e2e_schemes.dbc")).unwrap();
+        let base = db.messages.iter().find(|m| m.name == "J_Crc").unwrap();
+        let mut m = base.clone();
+        m.crc = m.signal_index("Crc");
+        m.counter = m.signal_index("Cnt");
+        let mut payload = [0u8; 8];
+        let mut x = 0x1234_5678_9abc_def1u64;
+        for (scheme, crc8, data_id_mode) in [
+            (
+                Scheme::Crc8SaeJ1850,
+                model(0x1D, 0xFF, 0xFF, false),
+                DataIdMode::Both,
+            ),
+            (
+                Scheme::Crc8Autosar,
+                model(0x2F, 0xFF, 0xFF, false),
+                DataIdMode::Both,
+            ),
+            (
+                Scheme::AutosarP1,
+                model(0x1D, 0x00, 0x00, false),
+                DataIdMode::Both,
+            ),
+        ] {
+            for k in 0..200u16 {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                payload.copy_from_slice(&x.to_le_bytes());
+                let data_id = k.wrapping_mul(0x9E37);
+                m.e2e = E2eSpec {
+                    scheme,
+                    data_id,
+                    data_id_mode,
+                    ..E2eSpec::default()
+                };
+                let named = checksum(&m, &payload);
+                m.e2e.scheme = Scheme::Crc8;
+                m.e2e.crc8 = Crc8Model {
+                    data_id_bytes: DataIdBytes::LowHigh,
+                    ..crc8
+                };
+                assert_eq!(checksum(&m, &payload), named, "{scheme:?} {payload:02X?}");
+                // The data ID after the data, and its bytes swapped: the CRC of the bytes so
+                // laid out (the checksum is byte 0 of J_Crc).
+                let [lo, hi] = data_id.to_le_bytes();
+                let data = &payload[1..];
+                m.e2e.crc8.data_id_at = DataIdAt::End;
+                let end = m.e2e.crc8.crc(&[data, &[lo, hi]].concat());
+                assert_eq!(checksum(&m, &payload), Some(end));
+                m.e2e.crc8.data_id_bytes = DataIdBytes::HighLow;
+                m.e2e.crc8.data_id_at = DataIdAt::Start;
+                let swapped = m.e2e.crc8.crc(&[&[hi, lo], data].concat());
+                assert_eq!(checksum(&m, &payload), Some(swapped));
+                m.e2e.crc8.data_id_bytes = DataIdBytes::Low;
+                assert_eq!(
+                    checksum(&m, &payload),
+                    Some(m.e2e.crc8.crc(&[&[lo], data].concat()))
+                );
+                m.e2e.crc8.data_id_bytes = DataIdBytes::None;
+                assert_eq!(checksum(&m, &payload), Some(m.e2e.crc8.crc(data)));
+            }
         }
     }
 

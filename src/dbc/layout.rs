@@ -9,8 +9,8 @@
 //! under each checksum scheme, below; decoding and encoding also on the generated DBC files of
 //! `tests/dbc_props.rs`). Each part falls back on its own: decoding and encoding take the
 //! general function for a multiplexed or CAN FD message or one with a float signal; the
-//! checksum for every scheme but the two plain CRC-8s
-//! (`crc8-sae-j1850`, `crc8-autosar`) and for a payload shorter than the message.
+//! checksum for every scheme but the plain CRC-8s (`crc8-sae-j1850`, `crc8-autosar`, `crc8`)
+//! and for a payload shorter than the message.
 
 use super::codec::{self, Decoded, EncodeError};
 use super::e2e::{self, Scheme};
@@ -109,12 +109,18 @@ impl Packed {
     }
 }
 
-/// A plain CRC-8 over the data ID and the covered bytes but the checksum's own.
-#[derive(Debug, Clone, Copy)]
+/// A plain CRC-8 over the data ID and the covered bytes but the checksum's own (a reflected
+/// `crc8` in its reflected register's domain).
+#[derive(Debug, Clone)]
 struct Crc {
-    table: &'static [u8; 256],
-    /// The register after the data ID (low, high byte).
+    table: Box<[u8; 256]>,
+    /// The register after what comes before the data (the data ID's leading bytes).
     after_id: u8,
+    /// Bytes fed after the data (a trailing data ID), and how many.
+    tail: [u8; 2],
+    tail_n: usize,
+    /// XORed into the register at the end.
+    xor_out: u8,
     /// The checksum's byte.
     byte: usize,
     /// Covered bytes `from..to`.
@@ -144,23 +150,46 @@ impl Layout {
         } else {
             None
         };
-        let table = match m.e2e.scheme {
-            Scheme::Crc8SaeJ1850 => Some(&e2e::J1850),
-            Scheme::Crc8Autosar => Some(&e2e::H2F),
+        // (table, register start, leading bytes, trailing bytes, final XOR)
+        let id = m.e2e.data_id.to_le_bytes();
+        let plan = match m.e2e.scheme {
+            Scheme::Crc8SaeJ1850 => Some((Box::new(e2e::J1850), 0xFF, (id, 2), ([0, 0], 0), 0xFF)),
+            Scheme::Crc8Autosar => Some((Box::new(e2e::H2F), 0xFF, (id, 2), ([0, 0], 0), 0xFF)),
+            Scheme::Crc8 => {
+                let c = &m.e2e.crc8;
+                let bytes = c.id_bytes(m.e2e.data_id);
+                let none = ([0, 0], 0);
+                let (head, tail) = match c.data_id_at {
+                    e2e::DataIdAt::Start => (bytes, none),
+                    e2e::DataIdAt::End => (none, bytes),
+                };
+                let start = if c.reflect {
+                    c.init.reverse_bits()
+                } else {
+                    c.init
+                };
+                Some((Box::new(c.table()), start, head, tail, c.xor_out))
+            }
             _ => None,
         };
-        let crc = table.zip(e2e::crc_byte(m)).and_then(|(table, byte)| {
-            let n = m.size;
-            let (from, to) = m.e2e.covered.unwrap_or((0, n));
-            let (from, to) = (from.min(n), to.min(n));
-            (byte < n).then(|| Crc {
-                table,
-                after_id: e2e::run(table, 0xFF, &m.e2e.data_id.to_le_bytes()),
-                byte,
-                from,
-                to,
-            })
-        });
+        let crc = plan.zip(e2e::crc_byte(m)).and_then(
+            |((table, start, (head, head_n), (tail, tail_n), xor_out), byte)| {
+                let n = m.size;
+                let (from, to) = m.e2e.covered.unwrap_or((0, n));
+                let (from, to) = (from.min(n), to.min(n));
+                let after_id = e2e::run(&table, start, &head[..head_n]);
+                (byte < n).then_some(Crc {
+                    table,
+                    after_id,
+                    tail,
+                    tail_n,
+                    xor_out,
+                    byte,
+                    from,
+                    to,
+                })
+            },
+        );
         Layout {
             signals,
             crc,
@@ -243,7 +272,7 @@ impl Layout {
                         r = c.table[(r ^ b) as usize];
                     }
                 }
-                Some(r ^ 0xFF)
+                Some(e2e::run(&c.table, r, &c.tail[..c.tail_n]) ^ c.xor_out)
             }
             _ => e2e::checksum(m, payload),
         }
@@ -252,12 +281,12 @@ impl Layout {
     /// [`e2e::protect`] of message `m` (this layout's): counter and checksum written.
     #[inline]
     pub fn protect(&self, m: &MessageDef, payload: &mut [u8], counter: u8) {
-        let Some(c) = self.crc else {
+        let Some(byte) = self.crc.as_ref().map(|c| c.byte) else {
             return e2e::protect(m, payload, counter);
         };
         e2e::write_counter(m, payload, counter);
         if let Some(sum) = self.checksum(m, payload) {
-            payload[c.byte] = sum;
+            payload[byte] = sum;
         }
     }
 
@@ -312,18 +341,39 @@ mod tests {
                 if m.crc.is_none() {
                     continue;
                 }
-                for (k, scheme) in [
-                    Scheme::Crc8SaeJ1850,
-                    Scheme::Crc8Autosar,
-                    Scheme::Xor,
-                    Scheme::AutosarP1,
-                    Scheme::AutosarP2,
+                // A generic CRC-8 each way: plain, data ID high-low at the start; reflected,
+                // data ID after the data, an asymmetric start value.
+                let plain = e2e::Crc8Model {
+                    poly: 0x07,
+                    init: 0x00,
+                    xor_out: 0x55,
+                    reflect: false,
+                    data_id_bytes: e2e::DataIdBytes::HighLow,
+                    data_id_at: e2e::DataIdAt::Start,
+                };
+                let reflected = e2e::Crc8Model {
+                    poly: 0x9B,
+                    init: 0xC1,
+                    xor_out: 0x0F,
+                    reflect: true,
+                    data_id_bytes: e2e::DataIdBytes::LowHigh,
+                    data_id_at: e2e::DataIdAt::End,
+                };
+                for (k, (scheme, crc8)) in [
+                    (Scheme::Crc8SaeJ1850, plain),
+                    (Scheme::Crc8Autosar, plain),
+                    (Scheme::Xor, plain),
+                    (Scheme::AutosarP1, plain),
+                    (Scheme::AutosarP2, plain),
+                    (Scheme::Crc8, plain),
+                    (Scheme::Crc8, reflected),
                 ]
                 .into_iter()
                 .enumerate()
                 {
                     let mut v = m.clone();
                     v.e2e.scheme = scheme;
+                    v.e2e.crc8 = crc8;
                     v.e2e.data_id = 0x1234 + 0x0F0F * k as u16;
                     v.e2e.xor_init = 0x5A;
                     out.push(v.clone());

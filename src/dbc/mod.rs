@@ -1149,6 +1149,7 @@ impl Database {
                     return Err((key("max_delta"), "must be at least 1".into()));
                 }
             }
+            let crc8 = crc8_model(c).map_err(|(k, w)| (key(k), w))?;
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
                 if s.e2e != E2eRole::None {
@@ -1172,10 +1173,67 @@ impl Database {
                 covered: c.bytes.map(|[a, b]| (a, b)),
                 max_delta: c.max_delta,
                 counter_bits: counter.map_or(4, |i| m.signals[i].size as u8),
+                crc8,
             };
         }
         Ok(())
     }
+}
+
+/// Scheme `crc8`'s parameters from a `[bus.e2e.<Message>]` table; its keys with another scheme
+/// are an error (key, reason), as is a `crc8` without a polynomial or with one lacking its x^0
+/// term (an even value: no published CRC has one, and it would leave the last bit unchecked).
+fn crc8_model(c: &e2e::E2eConfig) -> Result<e2e::Crc8Model, (&'static str, String)> {
+    use e2e::{DataIdBytes, Scheme};
+    if c.scheme != Scheme::Crc8 {
+        let given = [
+            ("poly", c.poly.is_some()),
+            ("xor_out", c.xor_out.is_some()),
+            ("reflect", c.reflect.is_some()),
+            ("data_id_bytes", c.data_id_bytes.is_some()),
+            ("data_id_at", c.data_id_at.is_some()),
+        ];
+        if let Some((k, _)) = given.iter().find(|(_, g)| *g) {
+            return Err((
+                k,
+                format!(
+                    "only scheme `crc8` takes `{k}` (this one is `{}`)",
+                    c.scheme.name()
+                ),
+            ));
+        }
+        return Ok(e2e::Crc8Model::default());
+    }
+    let Some(poly) = c.poly else {
+        return Err((
+            "poly",
+            "scheme `crc8` needs its polynomial, without the x^8 term and MSB first as the \
+             reveng catalogue writes it (e.g. 0x1D for CRC-8/SAE-J1850, 0x07 for CRC-8/SMBUS)"
+                .into(),
+        ));
+    };
+    if poly & 1 == 0 {
+        return Err((
+            "poly",
+            format!(
+                "{poly:#04x} has no x^0 term (an even value); a CRC's polynomial is odd, e.g. \
+                 0x1D, 0x2F, 0x07 (a reversed polynomial? give the normal one and reflect = true)"
+            ),
+        ));
+    }
+    let data_id_bytes = c.data_id_bytes.unwrap_or(if c.data_id.is_some() {
+        DataIdBytes::LowHigh
+    } else {
+        DataIdBytes::None
+    });
+    Ok(e2e::Crc8Model {
+        poly,
+        init: c.init,
+        xor_out: c.xor_out.unwrap_or(0),
+        reflect: c.reflect.unwrap_or(false),
+        data_id_bytes,
+        data_id_at: c.data_id_at.unwrap_or_default(),
+    })
 }
 
 /// Overlap check: plain signals and the switch must be disjoint; a multiplexed signal must be

@@ -22,7 +22,21 @@ SCHEMES = {
     "P2": dict(scheme="autosar-p2", data_id_list=[0x86, 0x12, 0x34, 0x56, 0x78, 0x9A, 0xBC, 0xDE, 0xF0, 0x0F, 0x1E,
                                                   0x2D, 0x3C, 0x4B, 0x5A, 0x69], chk="Crc"),
     "M_Moto": dict(scheme="xor", covered=(1, 8), chk="Chks"),
+    "C8": dict(scheme="crc8", poly=0x07, xor_out=0x55, data_id=0x4C21, data_id_bytes="high-low", chk="Crc"),
+    "C8R": dict(scheme="crc8", poly=0x07, init=0xC1, reflect=True, data_id=0x0BAD, data_id_bytes="low-high",
+                data_id_at="end", chk="Crc"),
 }
+
+
+@pytest.mark.parametrize("name, poly, init, xorout, reflect, check", [
+    # The reveng catalogue's check values over "123456789".
+    ("SMBUS", 0x07, 0x00, 0x00, False, 0xF4), ("I-432-1", 0x07, 0x00, 0x55, False, 0xA1),
+    ("MIFARE-MAD", 0x1D, 0xC7, 0x00, False, 0x99), ("ROHC", 0x07, 0xFF, 0x00, True, 0xD0),
+    ("MAXIM-DOW", 0x31, 0x00, 0x00, True, 0xA1), ("TECH-3250", 0x1D, 0xFF, 0x00, True, 0x97),
+    ("BLUETOOTH", 0xA7, 0x00, 0x00, True, 0x26),
+])
+def test_the_independent_crc8s_give_the_catalogue_check_values(name, poly, init, xorout, reflect, check):
+    assert (e2e.crc8_reflected if reflect else e2e.crc8)(b"123456789", poly, init, xorout) == check, name
 
 
 @pytest.mark.parametrize("name", list(SCHEMES))
@@ -82,3 +96,32 @@ def test_signal_bits_place_values_where_cantools_does(root, dbc):
                         assert after[other.name] == before[other.name], (msg.name, sig.name, other.name)
                 n += 1
     assert n > 100
+
+
+@pytest.mark.parametrize("name", ["C8", "C8R", "J_Crc", "X_Xor"])
+def test_the_gateways_spec_from_the_scenario_table_checks_what_bsg_hil_encodes(bsg_hil, root, name):
+    """The python gateway reads a message's E2E from the scenario's ``[bus.e2e.<Message>]``
+    table (spec_from_config): the checksum it computes from that table is the one bsg-hil
+    writes, so the gateway's own frames (inject, counter edits) are valid on a vendor's CRC-8."""
+    import tomllib
+    db = cantools.database.load_file(root / "tests/dbc/e2e_schemes.dbc")
+    msg = db.get_message_by_name(name)
+    table = tomllib.loads((root / CFG).read_text())["bus"]["e2e"][name]
+    spec = e2e.spec_from_config(msg, table, f"{CFG}: [bus.e2e.{name}]")
+    rng = random.Random(name + "spec")
+    for _ in range(10):
+        counter, a = rng.randrange(16), rng.randint(-3000, 3000)
+        p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, name, f"A={a}", f"Cnt={counter}"],
+                           cwd=root, capture_output=True, text=True, check=True)
+        frame = bytes.fromhex(p.stdout.strip().split("#")[1])
+        assert e2e.frame_crc(spec, frame) == frame[spec.crc_byte], (name, frame.hex())
+
+
+def test_crc8_keys_are_checked_by_the_gateway_as_by_bsg_hil(root):
+    db = cantools.database.load_file(root / "tests/dbc/e2e_schemes.dbc")
+    msg = db.get_message_by_name("C8")
+    base = {"scheme": "crc8", "counter": "Cnt", "checksum": "Crc"}
+    with pytest.raises(e2e.ConfigError, match="'poly'"):
+        e2e.spec_from_config(msg, base, "f.toml")
+    with pytest.raises(e2e.ConfigError, match="'reflect': only scheme crc8"):
+        e2e.spec_from_config(msg, dict(base, scheme="crc8-autosar", reflect=True), "f.toml")

@@ -35,6 +35,12 @@ class E2eSpec:
     data_id_list: tuple = ()
     init: int = 0
     covered: tuple | None = None
+    # scheme crc8 (reveng's parameters of a CRC-8; the data ID's bytes and where they go)
+    poly: int = 0
+    xor_out: int = 0
+    reflect: bool = False
+    data_id_bytes: str = "none"
+    data_id_at: str = "start"
 
     @property
     def modulus(self) -> int:
@@ -104,8 +110,10 @@ def e2e_spec(msg: cantools.database.can.Message, db: cantools.database.can.Datab
     return E2eSpec(int(data_id), counter.name, crc.name, crc.start // 8, counter_bits=tuple(signal_bits(counter)))
 
 
-SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2")
-CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes", "max_delta"}
+SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2", "crc8")
+CRC8_KEYS = {"poly", "xor_out", "reflect", "data_id_bytes", "data_id_at"}
+CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes",
+               "max_delta"} | CRC8_KEYS
 
 
 class ConfigError(ValueError):
@@ -142,6 +150,11 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         raise ConfigError(f"{where}: key 'checksum': scheme {scheme} needs one")
     if crc is not None and (crc.length != 8 or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
         raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned 8-bit signal")
+    given = sorted(CRC8_KEYS & set(table))
+    if scheme != "crc8" and given:
+        raise ConfigError(f"{where}: key {given[0]!r}: only scheme crc8 takes it")
+    if scheme == "crc8" and "poly" not in table:
+        raise ConfigError(f"{where}: key 'poly': scheme crc8 needs its polynomial")
     covered = table.get("bytes")
     return E2eSpec(
         data_id=int(table.get("data_id", 0)),
@@ -154,6 +167,11 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         data_id_list=tuple(table.get("data_id_list", ())),
         init=int(table.get("init", 0)),
         covered=tuple(covered) if covered is not None else None,
+        poly=int(table.get("poly", 0)),
+        xor_out=int(table.get("xor_out", 0)),
+        reflect=bool(table.get("reflect", False)),
+        data_id_bytes=table.get("data_id_bytes", "low-high" if "data_id" in table else "none"),
+        data_id_at=table.get("data_id_at", "start"),
     )
 
 
@@ -163,7 +181,8 @@ def frame_crc(spec: E2eSpec, payload: bytes) -> int:
     counter = get_bits(payload, spec.counter_bits) if spec.counter_bits else 0
     return scheme_checksum(spec.scheme, bytes(payload), spec.crc_byte, counter=counter, data_id=spec.data_id,
                            data_id_mode=spec.data_id_mode, data_id_list=list(spec.data_id_list), init=spec.init,
-                           covered=spec.covered)
+                           covered=spec.covered, poly=spec.poly, xor_out=spec.xor_out, reflect=spec.reflect,
+                           data_id_bytes=spec.data_id_bytes, data_id_at=spec.data_id_at)
 
 
 def protect(db, msg: cantools.database.can.Message, values: dict, counter: int) -> bytes:
@@ -199,8 +218,23 @@ def crc8(data: bytes, poly: int, init: int, xorout: int) -> int:
     return crc ^ xorout
 
 
+def crc8_reflected(data: bytes, poly: int, init: int, xorout: int) -> int:
+    """A bitwise reflected CRC-8 (refin = refout = true), LSB first with the reversed
+    polynomial: the register holds the Rocksoft model's register reflected, so it starts at the
+    reflected ``init`` and needs no reflection at the end."""
+    rev = lambda x: int(f"{x:08b}"[::-1], 2)
+    rpoly, crc = rev(poly), rev(init)
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ rpoly if crc & 1 else crc >> 1
+    return crc ^ xorout
+
+
 def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, data_id: int = 0,
-                    data_id_mode: str = "both", data_id_list=None, init: int = 0, covered=None) -> int:
+                    data_id_mode: str = "both", data_id_list=None, init: int = 0, covered=None, poly: int = 0,
+                    xor_out: int = 0, reflect: bool = False, data_id_bytes: str = "none",
+                    data_id_at: str = "start") -> int:
     """The checksum byte a frame must carry under a scheme (see src/dbc/e2e.rs for the table)."""
     lo, hi = covered if covered else (0, len(frame))
     data = bytes(b for i, b in enumerate(frame) if lo <= i < hi and i != crc_byte)
@@ -220,4 +254,8 @@ def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, 
         return crc8(head + data, 0x1D, 0x00, 0x00)
     if scheme == "autosar-p2":
         return crc8(data + bytes([data_id_list[counter & 0x0F]]), 0x2F, 0xFF, 0xFF)
+    if scheme == "crc8":
+        idb = {"none": b"", "low-high": ident, "high-low": ident[::-1], "low": ident[:1]}[data_id_bytes]
+        fed = idb + data if data_id_at == "start" else data + idb
+        return (crc8_reflected if reflect else crc8)(fed, poly, init, xor_out)
     raise ValueError(scheme)
