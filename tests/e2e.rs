@@ -54,6 +54,7 @@ fn cfg(scheme: Scheme) -> E2eConfig {
         max_delta: None,
         poly: None,
         xor_out: None,
+        negate: None,
         reflect: None,
         data_id_bytes: None,
         data_id_at: None,
@@ -279,6 +280,20 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
                 ..cfg(Scheme::Crc8SaeJ1850)
             },
             "bus.e2e.P.data_id_at",
+        ),
+        (
+            E2eConfig {
+                negate: Some(true),
+                ..cfg(Scheme::Crc8)
+            },
+            "bus.e2e.P.negate",
+        ),
+        (
+            E2eConfig {
+                poly: Some(0x07),
+                ..cfg(Scheme::Sum)
+            },
+            "bus.e2e.P.poly",
         ),
     ] {
         let mut d = base.clone();

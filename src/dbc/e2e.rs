@@ -9,6 +9,7 @@
 //! | `crc8-autosar` | CRC-8/AUTOSAR "H2F" (poly 0x2F, init 0xFF, final XOR 0xFF), same layout | modulo 2^width |
 //! | `autosar-p1` | AUTOSAR E2E profile 1: CRC-8 SAE J1850 chained over the data ID (mode `both`, `low`, `alt` or `nibble`) and the data, i.e. register start 0x00, no final XOR | 0..14 (4 bits; 15 is invalid) |
 //! | `autosar-p2` | AUTOSAR E2E profile 2: CRC-8/AUTOSAR over the covered bytes, then `data_id_list[counter]` | 0..15 |
+//! | `sum` | `init` + the data ID's bytes + the covered bytes, modulo 256 ([`ByteSum`]); negated (two's complement) if `negate`; XOR `xor_out` | modulo 2^width |
 //! | `crc8` | any CRC-8 of the Rocksoft model ([`Crc8Model`]: `poly`, `init`, `xor_out`, `reflect`, as the reveng catalogue gives them) over the data ID's bytes (none, low-high, high-low, low; before or after the data) and the covered bytes | modulo 2^width |
 //!
 //! The covered bytes are every byte of the frame but the checksum's, or the configured range.
@@ -93,6 +94,8 @@ pub enum Scheme {
     AutosarP2,
     /// A CRC-8 of the Rocksoft model by its parameters ([`Crc8Model`]).
     Crc8,
+    /// An 8-bit sum of the bytes ([`ByteSum`]).
+    Sum,
 }
 
 impl Scheme {
@@ -107,6 +110,7 @@ impl Scheme {
             Scheme::AutosarP1 => "autosar-p1",
             Scheme::AutosarP2 => "autosar-p2",
             Scheme::Crc8 => "crc8",
+            Scheme::Sum => "sum",
         }
     }
     /// Whether it has a checksum.
@@ -243,6 +247,33 @@ impl Crc8Model {
     }
 }
 
+/// An 8-bit sum checksum (scheme `sum`): `init` plus the data ID's bytes plus the covered
+/// bytes, modulo 256; then its two's complement if `negate` (the byte that makes the sum of all
+/// zero); then XOR `xor_out` (0xFF: the one's complement). E.g. Toyota's: the CAN ID's two bytes
+/// as the data ID, the length as `init`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct ByteSum {
+    /// Added first.
+    pub init: u8,
+    /// Two's complement of the sum.
+    pub negate: bool,
+    /// XORed into the result.
+    pub xor_out: u8,
+    /// The data ID's bytes added.
+    pub data_id_bytes: DataIdBytes,
+}
+
+impl ByteSum {
+    fn of(&self, id: &[u8], a: &[u8], b: &[u8]) -> u8 {
+        let s = id
+            .iter()
+            .chain(a)
+            .chain(b)
+            .fold(self.init, |s, &x| s.wrapping_add(x));
+        (if self.negate { s.wrapping_neg() } else { s }) ^ self.xor_out
+    }
+}
+
 /// A message's protection as compiled: scheme, signals, parameters. Fixed-size (read in the
 /// cycle).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -265,6 +296,8 @@ pub struct E2eSpec {
     pub counter_bits: u8,
     /// Scheme `crc8`'s parameters.
     pub crc8: Crc8Model,
+    /// Scheme `sum`'s parameters.
+    pub sum: ByteSum,
 }
 
 impl Default for E2eSpec {
@@ -279,6 +312,7 @@ impl Default for E2eSpec {
             max_delta: None,
             counter_bits: 4,
             crc8: Crc8Model::default(),
+            sum: ByteSum::default(),
         }
     }
 }
@@ -305,19 +339,23 @@ pub struct E2eConfig {
     /// Profile 2's data ID list: 16 bytes, one per counter value.
     #[serde(default)]
     pub data_id_list: Option<Vec<u8>>,
-    /// XOR: start value; `crc8`: the register's start value.
+    /// XOR: start value; `crc8`: the register's start value; `sum`: added first.
     #[serde(default)]
     pub init: u8,
     /// `crc8`: the generator polynomial without its x^8 term (required).
     #[serde(default)]
     pub poly: Option<u8>,
-    /// `crc8`: XORed into the result (default 0).
+    /// `crc8`, `sum`: XORed into the result (default 0).
     #[serde(default)]
     pub xor_out: Option<u8>,
+    /// `sum`: the two's complement of the sum (default false).
+    #[serde(default)]
+    pub negate: Option<bool>,
     /// `crc8`: input bytes and result reflected (default false).
     #[serde(default)]
     pub reflect: Option<bool>,
-    /// `crc8`: the data ID's bytes fed (default `low-high` with a `data_id`, `none` without).
+    /// `crc8`, `sum`: the data ID's bytes fed (default `low-high` with a `data_id`, `none`
+    /// without).
     #[serde(default)]
     pub data_id_bytes: Option<DataIdBytes>,
     /// `crc8`: the data ID before or after the data (default `start`).
@@ -410,6 +448,15 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
                 r = c.feed(r, &id[..k]);
             }
             c.finish(r)
+        }
+        Scheme::Sum => {
+            let c = &e.sum;
+            let model = Crc8Model {
+                data_id_bytes: c.data_id_bytes,
+                ..Crc8Model::default()
+            };
+            let (id, k) = model.id_bytes(e.data_id);
+            c.of(&id[..k], a, b)
         }
         Scheme::None | Scheme::Counter => return None,
     })
@@ -601,6 +648,41 @@ mod tests {
                 assert_eq!(checksum(&m, &payload), Some(m.e2e.crc8.crc(data)));
             }
         }
+    }
+
+    #[test]
+    fn byte_sums_worked_by_hand() {
+        let (a, b) = (&[0x10u8, 0x20, 0xF0][..], &[0x05u8][..]);
+        // 0x10 + 0x20 + 0xF0 + 0x05 = 0x125: 0x25 modulo 256.
+        let plain = ByteSum::default();
+        assert_eq!(plain.of(&[], a, b), 0x25);
+        assert_eq!(
+            ByteSum {
+                init: 0x08,
+                ..plain
+            }
+            .of(&[], a, b),
+            0x2D
+        );
+        // The byte that makes the whole sum zero: 0x25 + 0xDB = 0x100.
+        let neg = ByteSum {
+            negate: true,
+            ..plain
+        };
+        assert_eq!(neg.of(&[], a, b), 0xDB);
+        assert_eq!(
+            ByteSum {
+                xor_out: 0xFF,
+                ..plain
+            }
+            .of(&[], a, b),
+            0xDA
+        );
+        // Toyota's layout: the CAN ID 0x2E4's bytes 0x02, 0xE4 and the length 5 first.
+        assert_eq!(
+            ByteSum { init: 5, ..plain }.of(&[0xE4, 0x02], a, b),
+            (0x25u16 + 5 + 0xE4 + 0x02) as u8
+        );
     }
 
     #[test]

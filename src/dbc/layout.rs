@@ -367,6 +367,7 @@ mod tests {
                     (Scheme::AutosarP2, plain),
                     (Scheme::Crc8, plain),
                     (Scheme::Crc8, reflected),
+                    (Scheme::Sum, plain),
                 ]
                 .into_iter()
                 .enumerate()
@@ -374,6 +375,12 @@ mod tests {
                     let mut v = m.clone();
                     v.e2e.scheme = scheme;
                     v.e2e.crc8 = crc8;
+                    v.e2e.sum = e2e::ByteSum {
+                        init: 0x33,
+                        negate: true,
+                        xor_out: 0x0F,
+                        data_id_bytes: e2e::DataIdBytes::HighLow,
+                    };
                     v.e2e.data_id = 0x1234 + 0x0F0F * k as u16;
                     v.e2e.xor_init = 0x5A;
                     out.push(v.clone());

@@ -1149,7 +1149,7 @@ impl Database {
                     return Err((key("max_delta"), "must be at least 1".into()));
                 }
             }
-            let crc8 = crc8_model(c).map_err(|(k, w)| (key(k), w))?;
+            let (crc8, sum) = checksum_models(c).map_err(|(k, w)| (key(k), w))?;
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
                 if s.e2e != E2eRole::None {
@@ -1174,35 +1174,72 @@ impl Database {
                 max_delta: c.max_delta,
                 counter_bits: counter.map_or(4, |i| m.signals[i].size as u8),
                 crc8,
+                sum,
             };
         }
         Ok(())
     }
 }
 
-/// Scheme `crc8`'s parameters from a `[bus.e2e.<Message>]` table; its keys with another scheme
-/// are an error (key, reason), as is a `crc8` without a polynomial or with one lacking its x^0
-/// term (an even value: no published CRC has one, and it would leave the last bit unchecked).
-fn crc8_model(c: &e2e::E2eConfig) -> Result<e2e::Crc8Model, (&'static str, String)> {
+/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key of theirs
+/// with a scheme that does not take it is an error (key, reason), as is a `crc8` without a
+/// polynomial or with one lacking its x^0 term (an even value: no published CRC has one, and it
+/// would leave the last bit unchecked).
+fn checksum_models(
+    c: &e2e::E2eConfig,
+) -> Result<(e2e::Crc8Model, e2e::ByteSum), (&'static str, String)> {
     use e2e::{DataIdBytes, Scheme};
-    if c.scheme != Scheme::Crc8 {
-        let given = [
-            ("poly", c.poly.is_some()),
-            ("xor_out", c.xor_out.is_some()),
-            ("reflect", c.reflect.is_some()),
-            ("data_id_bytes", c.data_id_bytes.is_some()),
-            ("data_id_at", c.data_id_at.is_some()),
-        ];
-        if let Some((k, _)) = given.iter().find(|(_, g)| *g) {
+    let (crc8, sum) = (c.scheme == Scheme::Crc8, c.scheme == Scheme::Sum);
+    for (k, given, takes, who) in [
+        ("poly", c.poly.is_some(), crc8, "`crc8`"),
+        ("reflect", c.reflect.is_some(), crc8, "`crc8`"),
+        (
+            "data_id_at",
+            c.data_id_at.is_some(),
+            crc8,
+            "`crc8` (a sum has no order)",
+        ),
+        (
+            "xor_out",
+            c.xor_out.is_some(),
+            crc8 || sum,
+            "`crc8` and `sum`",
+        ),
+        (
+            "data_id_bytes",
+            c.data_id_bytes.is_some(),
+            crc8 || sum,
+            "`crc8` and `sum`",
+        ),
+        ("negate", c.negate.is_some(), sum, "`sum`"),
+    ] {
+        if given && !takes {
             return Err((
                 k,
                 format!(
-                    "only scheme `crc8` takes `{k}` (this one is `{}`)",
+                    "only {who} takes `{k}` (this scheme is `{}`)",
                     c.scheme.name()
                 ),
             ));
         }
-        return Ok(e2e::Crc8Model::default());
+    }
+    let data_id_bytes = c.data_id_bytes.unwrap_or(if c.data_id.is_some() {
+        DataIdBytes::LowHigh
+    } else {
+        DataIdBytes::None
+    });
+    let xor_out = c.xor_out.unwrap_or(0);
+    if sum {
+        let s = e2e::ByteSum {
+            init: c.init,
+            negate: c.negate.unwrap_or(false),
+            xor_out,
+            data_id_bytes,
+        };
+        return Ok((e2e::Crc8Model::default(), s));
+    }
+    if !crc8 {
+        return Ok(Default::default());
     }
     let Some(poly) = c.poly else {
         return Err((
@@ -1221,19 +1258,15 @@ fn crc8_model(c: &e2e::E2eConfig) -> Result<e2e::Crc8Model, (&'static str, Strin
             ),
         ));
     }
-    let data_id_bytes = c.data_id_bytes.unwrap_or(if c.data_id.is_some() {
-        DataIdBytes::LowHigh
-    } else {
-        DataIdBytes::None
-    });
-    Ok(e2e::Crc8Model {
+    let m = e2e::Crc8Model {
         poly,
         init: c.init,
-        xor_out: c.xor_out.unwrap_or(0),
+        xor_out,
         reflect: c.reflect.unwrap_or(false),
         data_id_bytes,
         data_id_at: c.data_id_at.unwrap_or_default(),
-    })
+    };
+    Ok((m, e2e::ByteSum::default()))
 }
 
 /// Overlap check: plain signals and the switch must be disjoint; a multiplexed signal must be

@@ -25,6 +25,7 @@ SCHEMES = {
     "C8": dict(scheme="crc8", poly=0x07, xor_out=0x55, data_id=0x4C21, data_id_bytes="high-low", chk="Crc"),
     "C8R": dict(scheme="crc8", poly=0x07, init=0xC1, reflect=True, data_id=0x0BAD, data_id_bytes="low-high",
                 data_id_at="end", chk="Crc"),
+    "S8": dict(scheme="sum", init=8, negate=True, data_id=0x1234, data_id_bytes="low-high", chk="Chks"),
 }
 
 
@@ -98,7 +99,7 @@ def test_signal_bits_place_values_where_cantools_does(root, dbc):
     assert n > 100
 
 
-@pytest.mark.parametrize("name", ["C8", "C8R", "J_Crc", "X_Xor"])
+@pytest.mark.parametrize("name", ["C8", "C8R", "S8", "J_Crc", "X_Xor"])
 def test_the_gateways_spec_from_the_scenario_table_checks_what_bsg_hil_encodes(bsg_hil, root, name):
     """The python gateway reads a message's E2E from the scenario's ``[bus.e2e.<Message>]``
     table (spec_from_config): the checksum it computes from that table is the one bsg-hil
@@ -125,3 +126,15 @@ def test_crc8_keys_are_checked_by_the_gateway_as_by_bsg_hil(root):
         e2e.spec_from_config(msg, base, "f.toml")
     with pytest.raises(e2e.ConfigError, match="'reflect': only scheme crc8"):
         e2e.spec_from_config(msg, dict(base, scheme="crc8-autosar", reflect=True), "f.toml")
+    with pytest.raises(e2e.ConfigError, match="'negate': only scheme sum"):
+        e2e.spec_from_config(msg, dict(base, poly=7, negate=True), "f.toml")
+
+
+def test_a_negated_sum_makes_the_frames_bytes_sum_to_zero(bsg_hil, root):
+    """scheme sum with negate: the checksum is the byte that brings the sum of init, the data
+    ID's bytes and every byte of the frame to zero modulo 256 (what such a vendor's receiver
+    checks)."""
+    p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, "S8", "A=-1234", "B=99", "Cnt=9"],
+                       cwd=root, capture_output=True, text=True, check=True)
+    frame = bytes.fromhex(p.stdout.strip().split("#")[1])
+    assert (8 + 0x12 + 0x34 + sum(frame)) % 256 == 0, frame.hex()

@@ -41,6 +41,7 @@ class E2eSpec:
     reflect: bool = False
     data_id_bytes: str = "none"
     data_id_at: str = "start"
+    negate: bool = False
 
     @property
     def modulus(self) -> int:
@@ -110,10 +111,12 @@ def e2e_spec(msg: cantools.database.can.Message, db: cantools.database.can.Datab
     return E2eSpec(int(data_id), counter.name, crc.name, crc.start // 8, counter_bits=tuple(signal_bits(counter)))
 
 
-SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2", "crc8")
-CRC8_KEYS = {"poly", "xor_out", "reflect", "data_id_bytes", "data_id_at"}
+SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2", "crc8", "sum")
+# The keys of the parametrised schemes, and which take each.
+MODEL_KEYS = {"poly": ("crc8",), "reflect": ("crc8",), "data_id_at": ("crc8",), "xor_out": ("crc8", "sum"),
+              "data_id_bytes": ("crc8", "sum"), "negate": ("sum",)}
 CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes",
-               "max_delta"} | CRC8_KEYS
+               "max_delta"} | set(MODEL_KEYS)
 
 
 class ConfigError(ValueError):
@@ -150,9 +153,9 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         raise ConfigError(f"{where}: key 'checksum': scheme {scheme} needs one")
     if crc is not None and (crc.length != 8 or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
         raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned 8-bit signal")
-    given = sorted(CRC8_KEYS & set(table))
-    if scheme != "crc8" and given:
-        raise ConfigError(f"{where}: key {given[0]!r}: only scheme crc8 takes it")
+    for key in sorted(set(MODEL_KEYS) & set(table)):
+        if scheme not in MODEL_KEYS[key]:
+            raise ConfigError(f"{where}: key {key!r}: only scheme {' and '.join(MODEL_KEYS[key])} takes it")
     if scheme == "crc8" and "poly" not in table:
         raise ConfigError(f"{where}: key 'poly': scheme crc8 needs its polynomial")
     covered = table.get("bytes")
@@ -172,6 +175,7 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         reflect=bool(table.get("reflect", False)),
         data_id_bytes=table.get("data_id_bytes", "low-high" if "data_id" in table else "none"),
         data_id_at=table.get("data_id_at", "start"),
+        negate=bool(table.get("negate", False)),
     )
 
 
@@ -182,7 +186,7 @@ def frame_crc(spec: E2eSpec, payload: bytes) -> int:
     return scheme_checksum(spec.scheme, bytes(payload), spec.crc_byte, counter=counter, data_id=spec.data_id,
                            data_id_mode=spec.data_id_mode, data_id_list=list(spec.data_id_list), init=spec.init,
                            covered=spec.covered, poly=spec.poly, xor_out=spec.xor_out, reflect=spec.reflect,
-                           data_id_bytes=spec.data_id_bytes, data_id_at=spec.data_id_at)
+                           data_id_bytes=spec.data_id_bytes, data_id_at=spec.data_id_at, negate=spec.negate)
 
 
 def protect(db, msg: cantools.database.can.Message, values: dict, counter: int) -> bytes:
@@ -234,7 +238,7 @@ def crc8_reflected(data: bytes, poly: int, init: int, xorout: int) -> int:
 def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, data_id: int = 0,
                     data_id_mode: str = "both", data_id_list=None, init: int = 0, covered=None, poly: int = 0,
                     xor_out: int = 0, reflect: bool = False, data_id_bytes: str = "none",
-                    data_id_at: str = "start") -> int:
+                    data_id_at: str = "start", negate: bool = False) -> int:
     """The checksum byte a frame must carry under a scheme (see src/dbc/e2e.rs for the table)."""
     lo, hi = covered if covered else (0, len(frame))
     data = bytes(b for i, b in enumerate(frame) if lo <= i < hi and i != crc_byte)
@@ -254,8 +258,11 @@ def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, 
         return crc8(head + data, 0x1D, 0x00, 0x00)
     if scheme == "autosar-p2":
         return crc8(data + bytes([data_id_list[counter & 0x0F]]), 0x2F, 0xFF, 0xFF)
+    idb = {"none": b"", "low-high": ident, "high-low": ident[::-1], "low": ident[:1]}[data_id_bytes]
+    if scheme == "sum":
+        total = (init + sum(idb) + sum(data)) % 256
+        return ((-total) % 256 if negate else total) ^ xor_out
     if scheme == "crc8":
-        idb = {"none": b"", "low-high": ident, "high-low": ident[::-1], "low": ident[:1]}[data_id_bytes]
         fed = idb + data if data_id_at == "start" else data + idb
         return (crc8_reflected if reflect else crc8)(fed, poly, init, xor_out)
     raise ValueError(scheme)
