@@ -47,9 +47,9 @@ fn cfg(scheme: Scheme) -> E2eConfig {
         counter: Some("Cnt".into()),
         checksum: Some("Crc".into()),
         data_id: None,
-        data_id_mode: DataIdMode::Both,
+        data_id_mode: None,
         data_id_list: None,
-        init: 0,
+        init: None,
         bytes: None,
         max_delta: None,
         poly: None,
@@ -85,7 +85,7 @@ fn autosar_profile_1_reference_frames_in_every_data_id_mode() {
     ] {
         let d = db(E2eConfig {
             data_id: Some(0x123),
-            data_id_mode: mode,
+            data_id_mode: Some(mode),
             ..cfg(Scheme::AutosarP1)
         });
         assert_eq!(protect(&d, 0, nib)[..2], c0, "{mode:?} counter 0");
@@ -158,7 +158,7 @@ fn volkswagen_mqb_recorded_frames_are_profile_2() {
 #[test]
 fn xor_and_crc_with_data_id_worked_by_hand() {
     let x = db(E2eConfig {
-        init: 0x5A,
+        init: Some(0x5A),
         ..cfg(Scheme::Xor)
     });
     // 0x5A ^ 0x01 ^ 0x02 ^ ... ^ 0x07 = 0x5A ^ 0x00 = 0x5A; with 0x0F in byte 7: 0x55.
@@ -294,6 +294,29 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
                 ..cfg(Scheme::Sum)
             },
             "bus.e2e.P.poly",
+        ),
+        // Keys a scheme would ignore: a start value the named CRC does not take, a data ID
+        // the XOR and profile 2 do not read, a data ID mode beside profile 1.
+        (
+            E2eConfig {
+                init: Some(0x00),
+                ..cfg(Scheme::Crc8Autosar)
+            },
+            "bus.e2e.P.init",
+        ),
+        (
+            E2eConfig {
+                data_id: Some(0x10),
+                ..cfg(Scheme::Xor)
+            },
+            "bus.e2e.P.data_id",
+        ),
+        (
+            E2eConfig {
+                data_id_mode: Some(DataIdMode::Low),
+                ..cfg(Scheme::Crc8SaeJ1850)
+            },
+            "bus.e2e.P.data_id_mode",
         ),
     ] {
         let mut d = base.clone();

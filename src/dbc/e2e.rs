@@ -333,15 +333,15 @@ pub struct E2eConfig {
     /// Data ID (CRC schemes; profile 1).
     #[serde(default)]
     pub data_id: Option<u16>,
-    /// Profile 1's data ID mode.
+    /// Profile 1's data ID mode (default `both`).
     #[serde(default)]
-    pub data_id_mode: DataIdMode,
+    pub data_id_mode: Option<DataIdMode>,
     /// Profile 2's data ID list: 16 bytes, one per counter value.
     #[serde(default)]
     pub data_id_list: Option<Vec<u8>>,
-    /// XOR: start value; `crc8`: the register's start value; `sum`: added first.
+    /// XOR: start value; `crc8`: the register's start value; `sum`: added first (default 0).
     #[serde(default)]
-    pub init: u8,
+    pub init: Option<u8>,
     /// `crc8`: the generator polynomial without its x^8 term (required).
     #[serde(default)]
     pub poly: Option<u8>,

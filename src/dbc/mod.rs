@@ -1167,9 +1167,9 @@ impl Database {
             m.e2e = e2e::E2eSpec {
                 scheme: c.scheme,
                 data_id: c.data_id.unwrap_or(0),
-                data_id_mode: c.data_id_mode,
+                data_id_mode: c.data_id_mode.unwrap_or_default(),
                 data_id_list: list,
-                xor_init: c.init,
+                xor_init: c.init.unwrap_or(0),
                 covered: c.bytes.map(|[a, b]| (a, b)),
                 max_delta: c.max_delta,
                 counter_bits: counter.map_or(4, |i| m.signals[i].size as u8),
@@ -1181,8 +1181,8 @@ impl Database {
     }
 }
 
-/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key of theirs
-/// with a scheme that does not take it is an error (key, reason), as is a `crc8` without a
+/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key with a
+/// scheme that does not use it (it would be ignored silently) is an error (key, reason), as is a `crc8` without a
 /// polynomial or with one lacking its x^0 term (an even value: no published CRC has one, and it
 /// would leave the last bit unchecked).
 fn checksum_models(
@@ -1190,7 +1190,23 @@ fn checksum_models(
 ) -> Result<(e2e::Crc8Model, e2e::ByteSum), (&'static str, String)> {
     use e2e::{DataIdBytes, Scheme};
     let (crc8, sum) = (c.scheme == Scheme::Crc8, c.scheme == Scheme::Sum);
+    let named_crc = matches!(c.scheme, Scheme::Crc8SaeJ1850 | Scheme::Crc8Autosar);
+    let p1 = c.scheme == Scheme::AutosarP1;
     for (k, given, takes, who) in [
+        (
+            "init",
+            c.init.is_some(),
+            crc8 || sum || c.scheme == Scheme::Xor,
+            "`xor`, `crc8` and `sum` (the named CRCs and profiles start where their standard \
+             says; another start value is scheme `crc8` with its `poly`)",
+        ),
+        (
+            "data_id",
+            c.data_id.is_some(),
+            crc8 || sum || named_crc || p1,
+            "the CRC schemes, profile 1 and `sum` (profile 2 takes a `data_id_list`)",
+        ),
+        ("data_id_mode", c.data_id_mode.is_some(), p1, "`autosar-p1`"),
         ("poly", c.poly.is_some(), crc8, "`crc8`"),
         ("reflect", c.reflect.is_some(), crc8, "`crc8`"),
         (
@@ -1231,7 +1247,7 @@ fn checksum_models(
     let xor_out = c.xor_out.unwrap_or(0);
     if sum {
         let s = e2e::ByteSum {
-            init: c.init,
+            init: c.init.unwrap_or(0),
             negate: c.negate.unwrap_or(false),
             xor_out,
             data_id_bytes,
@@ -1260,7 +1276,7 @@ fn checksum_models(
     }
     let m = e2e::Crc8Model {
         poly,
-        init: c.init,
+        init: c.init.unwrap_or(0),
         xor_out,
         reflect: c.reflect.unwrap_or(false),
         data_id_bytes,
