@@ -40,16 +40,19 @@ fn the_tuning_is_fitted_to_the_10_ms_loop_and_the_simulation_agrees() {
         ok.t_750rpm_s.is_some() && ok.idle_held && !ok.diverged,
         "{ok:?}"
     );
-    // The comparison without the envelope's rate limit (which tames the limit cycle).
+    // The comparison without the envelope's rate limit (which tames the limit cycle) and the
+    // ECU's reverse-rotation check (the limit cycle swings the BSG backwards past it, and the
+    // safe state would end the comparison early; the jump check still ends it later).
     let bare = [
         "envelope.max_torque_rate_nm_s=1e9",
         "envelope.max_torque_nm=75",
+        "safety.ecu_max_reverse_rpm=20000",
     ];
     let ok = sim::run(&load(&bare), TuningKind::ActiveDamping)
         .unwrap()
         .summary;
     let bad = sim::run(
-        &load(&[bare[0], bare[1], "ecu.fit_to_loop=false"]),
+        &load(&[bare[0], bare[1], bare[2], "ecu.fit_to_loop=false"]),
         TuningKind::ActiveDamping,
     )
     .unwrap()

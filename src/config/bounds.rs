@@ -425,6 +425,12 @@ pub const BOUNDS: &[Bound] = &[
         "a BSG's speed (20 000 rpm default)",
     ),
     b(
+        "safety.ecu_max_reverse_rpm",
+        100.0,
+        50_000.0,
+        "a BSG's backward speed (1 500 rpm default)",
+    ),
+    b(
         "safety.ecu_max_accel_rpm_s",
         100.0,
         2e6,

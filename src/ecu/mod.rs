@@ -170,6 +170,28 @@ impl EcuState {
     }
 }
 
+/// ECU cycles a disabled or ready inverter has, under the torque mode, to report torque
+/// control: the request reaches it at its next cycle and its status comes back (one cycle of
+/// either loop, with room for a late frame). The controller runs meanwhile, as across any loop
+/// delay. Past them the ECU falls back on the handshake (standby until ready, then the torque
+/// mode at 0 N m) with its controller reset, so torque starts from zero once the inverter
+/// reports torque control.
+pub const ENTRY_CYCLES: u32 = 3;
+
+/// What the inverter's reported state means for a torque request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InverterReadiness {
+    /// Not able to take one (init, fault, a state not known, or no usable status).
+    NotReady,
+    /// Disabled: no usable request yet (a torque-mode request may take it to torque control).
+    Disabled,
+    /// Ready: a usable request, no torque.
+    Ready,
+    /// In torque control (or no state reported, as on the direct link).
+    #[default]
+    Torque,
+}
+
 /// What the ECU has received.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct EcuInputs {
@@ -201,6 +223,8 @@ pub struct EcuInputs {
     /// The engine's status is lost: timed out, or not there one timeout after the node
     /// started. No start then, and the safe state while cranking or driving.
     pub engine_status_lost: bool,
+    /// The inverter's state as it bears on torque ([`InverterReadiness`], [`ENTRY_CYCLES`]).
+    pub inverter: InverterReadiness,
 }
 
 impl EcuInputs {
@@ -219,6 +243,7 @@ impl EcuInputs {
             drive: None,
             torque_available_nm: None,
             engine_status_lost: false,
+            inverter: InverterReadiness::Torque,
         }
     }
 }
@@ -265,6 +290,11 @@ pub struct Ecu {
     timeout_after_s: f64,
     held_torque_nm: f64,
     held_cycles: u64,
+    handshake_cycles: u64,
+    /// Cycles left for the inverter to report torque control under the torque mode.
+    entry_left: u32,
+    /// Those ran out: the handshake (standby until ready, then 0 N m) until torque control.
+    handshake: bool,
     rearm_left: u32,
     safe_reason: Option<SafeReason>,
     safe_entries: u64,
@@ -318,6 +348,9 @@ impl Ecu {
             timeout_after_s: s.ecu.start.timeout_s - s.ecu.start.begin_s,
             held_torque_nm: 0.0,
             held_cycles: 0,
+            handshake_cycles: 0,
+            entry_left: ENTRY_CYCLES,
+            handshake: false,
             rearm_left: 0,
             safe_reason: None,
             safe_entries: 0,
@@ -483,6 +516,16 @@ impl Ecu {
             }
             (s, _, _) => s,
         };
+        let wants_torque = matches!(
+            self.state,
+            EcuState::Cranking
+                | EcuState::EngineOff
+                | EcuState::Running
+                | EcuState::Boost
+                | EcuState::Fill
+                | EcuState::Recuperation
+        );
+        let (torque_allowed, torque_mode) = self.torque_handshake(wants_torque, inp.inverter);
         let mut out = EcuOutputs {
             torque_request_nm: 0.0,
             inverter_enable: false,
@@ -587,6 +630,17 @@ impl Ecu {
                 out.speed_ref_rad_s = self.ref_rad_s;
                 self.held_torque_nm = 0.0;
             }
+            EcuState::Cranking if !torque_allowed => {
+                // The inverter is not in torque control and had its ENTRY_CYCLES (or cannot
+                // take a request): the handshake, 0 N m, the controller reset. It never winds
+                // up against torque nobody applies: torque starts from zero.
+                self.ctl.reset();
+                out.inverter_enable = torque_mode;
+                out.fuel_enable = true;
+                out.speed_ref_rad_s = self.ref_rad_s;
+                self.held_torque_nm = 0.0;
+                self.handshake_cycles += 1;
+            }
             EcuState::Cranking if !inp.feedback_fresh => {
                 // No new accepted speed since the last cycle (lost, late or rejected frame): hold
                 // the last request, computed from valid feedback; compute nothing from stale data.
@@ -627,6 +681,13 @@ impl Ecu {
                 self.mean_request_nm += a * (c.torque_nm - self.mean_request_nm);
             }
         }
+        // Driving or stopped with the machine enabled, the inverter out of torque control
+        // (it left it, or has not reached it): no torque asked for until it is back.
+        if out.inverter_enable && !torque_allowed && self.state != EcuState::Cranking {
+            out.torque_request_nm = 0.0;
+            out.inverter_enable = torque_mode;
+            self.handshake_cycles += 1;
+        }
         if out.fuel_enable {
             self.fuel_on = true;
         } else if matches!(
@@ -636,6 +697,29 @@ impl Ecu {
             self.fuel_on = false;
         }
         out
+    }
+
+    /// Whether torque may be asked for this cycle, and whether the torque mode is requested
+    /// (else standby). In torque control, yes. A disabled or ready inverter has ENTRY_CYCLES
+    /// under the torque mode to get there; past them the handshake: standby while it is not
+    /// ready, then the torque mode at 0 N m. Not able to take a request: standby. Restarts
+    /// whenever the ECU stops wanting torque.
+    fn torque_handshake(&mut self, wants_torque: bool, r: InverterReadiness) -> (bool, bool) {
+        use InverterReadiness as R;
+        if !wants_torque || matches!(r, R::Torque | R::NotReady) {
+            self.entry_left = ENTRY_CYCLES;
+            self.handshake = false;
+            return (
+                r == R::Torque || !wants_torque,
+                r == R::Torque || !wants_torque,
+            );
+        }
+        if !self.handshake && self.entry_left > 0 {
+            self.entry_left -= 1;
+            return (true, true);
+        }
+        self.handshake = true;
+        (false, r == R::Ready)
     }
 
     /// Start/stop: standing with the brake on and no pedal for `stop_delay_s` while driving.
@@ -696,6 +780,12 @@ impl Ecu {
     /// Cycles in which the last request was held for want of a fresh speed.
     pub fn held_cycles(&self) -> u64 {
         self.held_cycles
+    }
+
+    /// Cycles in which the ECU wanted torque but the inverter did not report torque control
+    /// (standby, or the torque mode at 0 N m, until it does).
+    pub fn handshake_cycles(&self) -> u64 {
+        self.handshake_cycles
     }
 
     /// Belt ratio the ECU assumes.
@@ -883,6 +973,74 @@ mod tests {
         assert!(derated.iter().filter(|o| o.0 == 20.0).count() > 40);
         assert_eq!(run(Some(f64::NAN)), free);
         assert!(run(Some(-5.0)).iter().all(|o| o.0 == 0.0));
+    }
+
+    /// A vendor's inverter that needs a standby request before it is ready (it stays disabled
+    /// under the torque mode): the ECU asks for torque for ENTRY_CYCLES only, then for standby
+    /// at 0 N m with its controller reset; once the inverter is ready, the torque mode at 0 N m;
+    /// once it reports torque control, the controller starts from zero, so the first requests
+    /// are those of a start from rest (not 70 N m wound up against no torque, as before).
+    #[test]
+    fn a_strict_inverter_gets_the_handshake_and_torque_from_zero() {
+        let at = |inverter| EcuInputs {
+            inverter,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        // The reference: an inverter in torque control at once.
+        let mut e = ecu();
+        let free: Vec<f64> = (0..6)
+            .map(|_| e.step(&at(InverterReadiness::Torque), 1e-3))
+            .filter(|o| o.state == EcuState::Cranking)
+            .map(|o| o.torque_request_nm)
+            .collect();
+        assert!(
+            free[5] > 10.0 && free.windows(2).all(|w| w[1] > w[0]),
+            "{free:?}"
+        );
+        let mut e = ecu();
+        let mut out = Vec::new();
+        for k in 0..200 {
+            let r = match k {
+                0..=99 => InverterReadiness::Disabled,
+                100..=109 => InverterReadiness::Ready,
+                _ => InverterReadiness::Torque,
+            };
+            out.push(e.step(&at(r), 1e-3));
+        }
+        let crank = out
+            .iter()
+            .position(|o| o.state == EcuState::Cranking)
+            .unwrap();
+        // ENTRY_CYCLES under the torque mode, the controller running (as across a loop delay).
+        let entry = &out[crank..crank + ENTRY_CYCLES as usize];
+        assert!(entry.iter().all(|o| o.inverter_enable), "{entry:?}");
+        assert!(
+            entry[ENTRY_CYCLES as usize - 1].torque_request_nm > 0.0,
+            "{entry:?}"
+        );
+        // Then standby at 0 N m while disabled; the torque mode at 0 N m while ready.
+        for o in &out[crank + ENTRY_CYCLES as usize..100] {
+            assert!(!o.inverter_enable && o.torque_request_nm == 0.0, "{o:?}");
+        }
+        for o in &out[100..110] {
+            assert!(o.inverter_enable && o.torque_request_nm == 0.0, "{o:?}");
+        }
+        // In torque control: the requests of a start from rest, from the reset controller.
+        let resumed: Vec<f64> = out[110..116].iter().map(|o| o.torque_request_nm).collect();
+        for (a, b) in resumed.iter().zip(&free) {
+            assert!((a - b).abs() < 1e-9, "{resumed:?} vs {free:?}");
+        }
+        assert_eq!(
+            e.handshake_cycles(),
+            110 - crank as u64 - u64::from(ENTRY_CYCLES)
+        );
+        // An inverter in init (or unable to take a request): standby, no torque, at once.
+        let mut e = ecu();
+        for _ in 0..30 {
+            let o = e.step(&at(InverterReadiness::NotReady), 1e-3);
+            assert!(!o.inverter_enable && o.torque_request_nm == 0.0, "{o:?}");
+        }
+        assert_eq!(e.state(), EcuState::Cranking);
     }
 
     /// No start on an engine status that is lost; lost while cranking, the safe state.

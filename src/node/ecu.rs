@@ -21,7 +21,7 @@ use crate::dbc::tx::TxReport;
 use crate::dbc::Database;
 use crate::ecu::hybrid::DriveInputs;
 use crate::ecu::params::{EcuParams, TuningKind};
-use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, SafeReason};
+use crate::ecu::{Command, Ecu, EcuInputs, EcuOutputs, InverterReadiness, SafeReason};
 use crate::plant::engine::EngineState;
 use crate::rt::runner::{Event, EventKind, Flow, LoopExit, Node, Out, Sink};
 use crate::trace::{EcuRow, TraceRecord};
@@ -74,6 +74,10 @@ pub struct EcuNodeReport {
     pub first_implausible: Option<Implausible>,
     /// Cycles in which the last request was held for want of a fresh speed.
     pub held_cycles: u64,
+    /// Cycles in which a start or drive waited for the inverter's torque control: standby until
+    /// it reported ready, then the torque mode at 0 N m until it reported torque control.
+    #[serde(default)]
+    pub handshake_cycles: u64,
     /// Arming: mode, when, the preconditions.
     pub arming: ArmingReport,
     /// The envelope's clamps.
@@ -278,6 +282,21 @@ impl EcuNode {
             // The inverter's derating, as last accepted.
             torque_available_nm: read(mon, roles, R::TorqueAvailable),
             engine_status_lost,
+            // Torque only in torque control, or while the inverter enters it (a vendor's may
+            // sit in init for a while, or need a standby request first); no state reported:
+            // no wait.
+            inverter: if roles.get(R::InverterState).is_none() {
+                InverterReadiness::Torque
+            } else if !feedback_valid {
+                InverterReadiness::NotReady
+            } else {
+                match inv_state {
+                    Some(InverterState::TorqueControl) => InverterReadiness::Torque,
+                    Some(InverterState::Ready) => InverterReadiness::Ready,
+                    Some(InverterState::Disabled) => InverterReadiness::Disabled,
+                    _ => InverterReadiness::NotReady,
+                }
+            },
         };
         // A controller that went bus-off: disarm (the runner then sends the disarm sequence,
         // which reaches the inverter once the controller has restarted).
@@ -490,6 +509,7 @@ impl EcuNode {
             safe_reason: self.ecu.safe_reason(),
             first_implausible: self.first_implausible,
             held_cycles: self.ecu.held_cycles(),
+            handshake_cycles: self.ecu.handshake_cycles(),
             arming: self.arming.report(),
             envelope: self.envelope.counts,
             disarm_reason: self.stop.map(|(_, why)| why.to_string()),

@@ -16,7 +16,9 @@
 //! keeps its cause's bit until the re-enable sequence.
 //!
 //! ECU feedback plausibility ([`SpeedPlausibility`]): the BSG speed is implausible if beyond
-//! `ecu_max_speed_rpm`, if it changes faster than `ecu_max_accel_rpm_s` between two frames, or if
+//! `ecu_max_speed_rpm`, if it runs backwards faster than `ecu_max_reverse_rpm` (a P0 BSG is
+//! belted to the crank, and an engine turns backwards only when it rocks back at a stop; a
+//! machine driven backwards is a sign or mapping error), if it changes faster than `ecu_max_accel_rpm_s` between two frames, or if
 //! it is exactly stuck for `stuck_frames` frames while the inverter reports at least
 //! `stuck_min_torque_nm` of torque (a live, loaded rotor's speed always moves).
 
@@ -34,6 +36,8 @@ pub struct SafetyConfig {
     pub reset_frames: u32,
     /// ECU: the reported BSG speed is implausible beyond this.
     pub ecu_max_speed_rpm: f64,
+    /// ECU: ... or below minus this (turning backwards).
+    pub ecu_max_reverse_rpm: f64,
     /// ECU: ... or changing faster than this.
     pub ecu_max_accel_rpm_s: f64,
     /// ECU: ... or exactly the same for this many frames under torque.
@@ -49,6 +53,9 @@ impl Default for SafetyConfig {
             max_request_step_nm: 150.0,
             reset_frames: 3,
             ecu_max_speed_rpm: 20_000.0,
+            // The start/stop cycle's engine rocks back to -679 rpm at the BSG when it stops
+            // (-285 rpm at the crank); twice that and more is no engine's rock-back.
+            ecu_max_reverse_rpm: 1500.0,
             // 75 N m on the BSG alone (0.003 kg m²) is 2.4e5 rpm/s; twice that is not physics.
             ecu_max_accel_rpm_s: 500_000.0,
             stuck_frames: 20,
@@ -305,6 +312,8 @@ impl InverterSm {
 pub enum Implausible {
     /// Beyond the speed limit.
     Overspeed,
+    /// Turning backwards faster than an engine rocks back.
+    Reverse,
     /// Changing faster than physics allows.
     Jump,
     /// Exactly stuck under torque.
@@ -333,6 +342,9 @@ impl SpeedPlausibility {
     pub fn check(&mut self, t_s: f64, speed_rpm: f64, torque_nm: f64) -> Option<Implausible> {
         if speed_rpm.abs() > self.cfg.ecu_max_speed_rpm {
             return Some(Implausible::Overspeed);
+        }
+        if speed_rpm < -self.cfg.ecu_max_reverse_rpm {
+            return Some(Implausible::Reverse);
         }
         let mut verdict = None;
         if let Some((t0, s0)) = self.last {
@@ -476,5 +488,18 @@ mod tests {
         // At rest without torque the same value is normal.
         let mut p = SpeedPlausibility::new(SafetyConfig::default());
         assert!((0..100).all(|k| p.check(k as f64 * 1e-3, 0.0, 0.0).is_none()));
+        // Backwards: an engine's rock-back at a stop is plausible, a machine driven backwards
+        // (a flipped torque or speed sign) is not, ramping down at 30 000 rpm/s.
+        let mut p = SpeedPlausibility::new(SafetyConfig::default());
+        let first = (0..100)
+            .map(|k| (k, p.check(k as f64 * 1e-3, -30.0 * k as f64, 40.0)))
+            .find(|(_, v)| v.is_some());
+        assert_eq!(
+            first,
+            Some((51, Some(Implausible::Reverse))),
+            "past -1500 rpm"
+        );
+        let mut p = SpeedPlausibility::new(SafetyConfig::default());
+        assert!((0..24).all(|k| p.check(k as f64 * 1e-3, -30.0 * k as f64, 0.0).is_none()));
     }
 }
