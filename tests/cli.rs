@@ -1036,3 +1036,31 @@ fn a_start_from_stdin_may_carry_the_end() {
     });
     assert_ne!(code, Some(0), "{err}");
 }
+
+/// A failed engine start (the crank not running within `ecu.start.timeout_s`) ends the run's
+/// purpose without a safety reaction; the ECU process warns of it at the default log level
+/// (it was a debug-level state change, invisible). Native, over UDP multicast.
+#[test]
+fn a_failed_start_is_warned_of() {
+    let port = 42000 + (std::process::id() % 20000) as u16;
+    let out = tmpdir("start-failed");
+    let o = bin()
+        .args([
+            "bench",
+            "config/engine-start.toml",
+            "--iface",
+            &format!("udp:239.74.163.2:{port}"),
+            "--set",
+            "ecu.start.timeout_s=0.05",
+            "--out",
+        ])
+        .arg(&out)
+        .env_remove("RUST_LOG")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("the engine start failed") && err.contains("start-failed"),
+        "{err}"
+    );
+}

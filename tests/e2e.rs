@@ -291,6 +291,14 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
         (
             E2eConfig {
                 poly: Some(0x07),
+                data_id_at: Some(e2e::DataIdAt::End),
+                ..cfg(Scheme::Crc8)
+            },
+            "bus.e2e.P.data_id_at",
+        ),
+        (
+            E2eConfig {
+                poly: Some(0x07),
                 ..cfg(Scheme::Sum)
             },
             "bus.e2e.P.poly",

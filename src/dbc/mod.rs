@@ -1274,6 +1274,13 @@ fn checksum_models(
             ),
         ));
     }
+    if c.data_id_at.is_some() && data_id_bytes == DataIdBytes::None {
+        return Err((
+            "data_id_at",
+            "no data ID is fed (no `data_id`, or `data_id_bytes = \"none\"`): nothing to place"
+                .into(),
+        ));
+    }
     let m = e2e::Crc8Model {
         poly,
         init: c.init.unwrap_or(0),

@@ -167,6 +167,7 @@ pub struct ArmingReport {
     /// Refused: the preconditions did not hold within the timeout.
     pub refused: bool,
     /// The last evaluation of each precondition: name, held, the figure (None: not measured).
+    /// Empty where arming is not required (a virtual bus): none is evaluated.
     pub preconditions: Vec<(String, bool, Option<f64>)>,
 }
 
@@ -258,6 +259,7 @@ impl Arming {
             preconditions: self
                 .last
                 .iter()
+                .filter(|_| self.mode != ArmingMode::NotRequired)
                 .map(|p| {
                     (
                         p.name.to_string(),
