@@ -149,6 +149,19 @@ pub enum DataIdBytes {
     Low,
 }
 
+impl DataIdBytes {
+    /// The bytes of `data_id` fed, in order (buffer, count).
+    pub fn of(self, data_id: u16) -> ([u8; 2], usize) {
+        let [lo, hi] = data_id.to_le_bytes();
+        match self {
+            DataIdBytes::None => ([0, 0], 0),
+            DataIdBytes::LowHigh => ([lo, hi], 2),
+            DataIdBytes::HighLow => ([hi, lo], 2),
+            DataIdBytes::Low => ([lo, 0], 1),
+        }
+    }
+}
+
 /// Where a `crc8` feeds the data ID: before the data or after it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -214,17 +227,6 @@ impl Crc8Model {
     /// `b"123456789"`.
     pub fn crc(&self, bytes: &[u8]) -> u8 {
         self.finish(self.feed(self.init, bytes))
-    }
-
-    /// The data ID's bytes this model feeds (buffer, count).
-    pub fn id_bytes(&self, data_id: u16) -> ([u8; 2], usize) {
-        let [lo, hi] = data_id.to_le_bytes();
-        match self.data_id_bytes {
-            DataIdBytes::None => ([0, 0], 0),
-            DataIdBytes::LowHigh => ([lo, hi], 2),
-            DataIdBytes::HighLow => ([hi, lo], 2),
-            DataIdBytes::Low => ([lo, 0], 1),
-        }
     }
 
     /// The lookup table of its register update: `reg = t[reg ^ byte]`, in the reflected
@@ -438,7 +440,7 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
         }
         Scheme::Crc8 => {
             let c = &e.crc8;
-            let (id, k) = c.id_bytes(e.data_id);
+            let (id, k) = c.data_id_bytes.of(e.data_id);
             let mut r = c.init;
             if c.data_id_at == DataIdAt::Start {
                 r = c.feed(r, &id[..k]);
@@ -450,13 +452,8 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
             c.finish(r)
         }
         Scheme::Sum => {
-            let c = &e.sum;
-            let model = Crc8Model {
-                data_id_bytes: c.data_id_bytes,
-                ..Crc8Model::default()
-            };
-            let (id, k) = model.id_bytes(e.data_id);
-            c.of(&id[..k], a, b)
+            let (id, k) = e.sum.data_id_bytes.of(e.data_id);
+            e.sum.of(&id[..k], a, b)
         }
         Scheme::None | Scheme::Counter => return None,
     })

@@ -151,13 +151,13 @@ impl Layout {
             None
         };
         // (table, register start, leading bytes, trailing bytes, final XOR)
-        let id = m.e2e.data_id.to_le_bytes();
+        let id = e2e::DataIdBytes::LowHigh.of(m.e2e.data_id);
         let plan = match m.e2e.scheme {
-            Scheme::Crc8SaeJ1850 => Some((Box::new(e2e::J1850), 0xFF, (id, 2), ([0, 0], 0), 0xFF)),
-            Scheme::Crc8Autosar => Some((Box::new(e2e::H2F), 0xFF, (id, 2), ([0, 0], 0), 0xFF)),
+            Scheme::Crc8SaeJ1850 => Some((Box::new(e2e::J1850), 0xFF, id, ([0, 0], 0), 0xFF)),
+            Scheme::Crc8Autosar => Some((Box::new(e2e::H2F), 0xFF, id, ([0, 0], 0), 0xFF)),
             Scheme::Crc8 => {
                 let c = &m.e2e.crc8;
-                let bytes = c.id_bytes(m.e2e.data_id);
+                let bytes = c.data_id_bytes.of(m.e2e.data_id);
                 let none = ([0, 0], 0);
                 let (head, tail) = match c.data_id_at {
                     e2e::DataIdAt::Start => (bytes, none),

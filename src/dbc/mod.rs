@@ -1116,6 +1116,7 @@ impl Database {
             if needs_id && c.data_id.is_none() {
                 return Err((key("data_id"), "profile 1 needs a data_id".into()));
             }
+            let (crc8, sum) = checksum_models(c).map_err(|(k, w)| (key(k), w))?;
             let mut list = [0u8; 16];
             match (&c.data_id_list, c.scheme) {
                 (Some(l), Scheme::AutosarP2) if l.len() == 16 => list.copy_from_slice(l),
@@ -1125,13 +1126,8 @@ impl Database {
                         "profile 2 needs a data_id_list of 16 bytes, one per counter value".into(),
                     ))
                 }
-                (Some(_), _) => {
-                    return Err((
-                        key("data_id_list"),
-                        "only profile 2 takes a data_id_list".into(),
-                    ))
-                }
-                (None, _) => {}
+                // Given with another scheme: refused by checksum_models.
+                _ => {}
             }
             if let Some([a, b]) = c.bytes {
                 if a >= b || b > m.size {
@@ -1149,7 +1145,6 @@ impl Database {
                     return Err((key("max_delta"), "must be at least 1".into()));
                 }
             }
-            let (crc8, sum) = checksum_models(c).map_err(|(k, w)| (key(k), w))?;
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
                 if s.e2e != E2eRole::None {
@@ -1181,8 +1176,8 @@ impl Database {
     }
 }
 
-/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key with a
-/// scheme that does not use it (it would be ignored silently) is an error (key, reason), as is a `crc8` without a
+/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key of any
+/// scheme given with one that does not use it (it would be ignored silently) is an error (key, reason), as is a `crc8` without a
 /// polynomial or with one lacking its x^0 term (an even value: no published CRC has one, and it
 /// would leave the last bit unchecked).
 fn checksum_models(
@@ -1207,6 +1202,12 @@ fn checksum_models(
             "the CRC schemes, profile 1 and `sum` (profile 2 takes a `data_id_list`)",
         ),
         ("data_id_mode", c.data_id_mode.is_some(), p1, "`autosar-p1`"),
+        (
+            "data_id_list",
+            c.data_id_list.is_some(),
+            c.scheme == Scheme::AutosarP2,
+            "`autosar-p2`",
+        ),
         ("poly", c.poly.is_some(), crc8, "`crc8`"),
         ("reflect", c.reflect.is_some(), crc8, "`crc8`"),
         (

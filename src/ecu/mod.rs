@@ -709,10 +709,8 @@ impl Ecu {
         if !wants_torque || matches!(r, R::Torque | R::NotReady) {
             self.entry_left = ENTRY_CYCLES;
             self.handshake = false;
-            return (
-                r == R::Torque || !wants_torque,
-                r == R::Torque || !wants_torque,
-            );
+            let torque = r == R::Torque || !wants_torque;
+            return (torque, torque);
         }
         if !self.handshake && self.entry_left > 0 {
             self.entry_left -= 1;
