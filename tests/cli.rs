@@ -1038,8 +1038,9 @@ fn a_start_from_stdin_may_carry_the_end() {
 }
 
 /// A failed engine start (the crank not running within `ecu.start.timeout_s`) ends the run's
-/// purpose without a safety reaction; the ECU process warns of it at the default log level
-/// (it was a debug-level state change, invisible). Native, over UDP multicast.
+/// purpose with its own reaction (torque 0, fuel off); the ECU process warns of it at the
+/// default log level (it was a debug-level state change, invisible). Native, over UDP
+/// multicast.
 #[test]
 fn a_failed_start_is_warned_of() {
     let port = 42000 + (std::process::id() % 20000) as u16;

@@ -361,7 +361,7 @@ impl EcuNode {
                 };
             }
         }
-        let before = self.ecu.safe_entries();
+        let (before, was) = (self.ecu.safe_entries(), self.ecu.state());
         let mut out = self.ecu.step(&inp, self.cycle_s);
         // The envelope, after the controller.
         let torque_on = out.inverter_enable;
@@ -385,6 +385,19 @@ impl EcuNode {
                 kind: EventKind::Safety {
                     action: "safe-state",
                     reason,
+                },
+            });
+        }
+        // A failed start ends the run's purpose with its own reaction (torque 0, fuel off):
+        // warned, as a safe state is.
+        let now = self.ecu.state();
+        if now == crate::ecu::EcuState::StartFailed && was != now {
+            events.push(Event {
+                t_s,
+                node: "ecu",
+                kind: EventKind::Safety {
+                    action: "start-failed",
+                    reason: "the engine start failed: the crank did not reach the engine running within ecu.start.timeout_s",
                 },
             });
         }

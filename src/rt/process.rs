@@ -254,7 +254,7 @@ where
     })
 }
 
-/// Writes an event as a `tracing` event: state changes at debug (a failed start warned), safety reactions, overruns
+/// Writes an event as a `tracing` event: state changes at debug, safety reactions, overruns
 /// and bus errors as warnings, the exit at info.
 pub fn log_event(e: &Event) {
     log_event_at(e, false)
@@ -269,14 +269,6 @@ pub fn log_event_at(e: &Event, quiet: bool) {
         return;
     }
     match e.kind {
-        // A failed engine start ends the run's purpose without a safety reaction: warned.
-        EventKind::State { from, to } if to == "start-failed" => tracing::warn!(
-            node,
-            t_s,
-            from,
-            to,
-            "state change: the engine start failed (the crank did not reach the engine running within ecu.start.timeout_s)"
-        ),
         EventKind::State { from, to } => {
             tracing::debug!(node, t_s, from, to, "state change")
         }
