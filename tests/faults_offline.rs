@@ -385,6 +385,11 @@ fn an_engine_status_that_never_comes_is_a_safe_state_within_its_timeout() {
     let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
     let e = &r.summary.bus.as_ref().unwrap().ecu;
     assert_eq!(e.safe_reason.map(|x| x.name()), Some("engine-status-lost"));
+    let c = e.safe_cause.as_ref().unwrap();
+    assert_eq!(
+        (c.message.as_str(), c.cause.as_str()),
+        ("ENG_Status", "never-received")
+    );
     let timeout_s = db.by_name("ENG_Status").unwrap().1.timeout_s.unwrap();
     let safe = bsg_hil::ecu::EcuState::SafeState.code();
     let first = r.trace.iter().find(|x| x.ecu_state == safe).unwrap().t_s;
@@ -396,6 +401,49 @@ fn an_engine_status_that_never_comes_is_a_safe_state_within_its_timeout() {
         .iter()
         .filter(|x| x.t_s > first + 2.0 * s.ecu.cycle_s)
         .all(|x| x.torque_request_nm == 0.0 && x.ecu_state == safe));
+}
+
+/// A safe state for lost feedback names the message and why: the frames stopped (a delay past
+/// the timeout), or they came and were rejected (a checksum burst past the timeout); the report,
+/// the run's warning and the event say the same.
+#[test]
+fn a_safe_states_cause_names_the_message_and_why() {
+    let (s, db) = scenario(&[]);
+    let timeout_s = db.by_name("INV_Status").unwrap().1.timeout_s.unwrap();
+    let burst = "[[fault]]\nkind = \"bad_crc\"\nmessage = \"INV_Status\"\n\
+                 direction = \"b_to_a\"\nat_s = 0.05\nduration_s = 0.05\n";
+    let delayed = std::fs::read_to_string("tests/faults/delay-speed.toml").unwrap();
+    for (text, rejected) in [(delayed.as_str(), None), (burst, Some("crc_error"))] {
+        let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+        let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+        let e = &r.summary.bus.as_ref().unwrap().ecu;
+        assert_eq!(e.safe_reason.map(|x| x.name()), Some("feedback-lost"));
+        let c = e.safe_cause.as_ref().expect("a cause");
+        assert_eq!(c.message, "INV_Status", "{c:?}");
+        assert_eq!(c.cause, "timed-out", "{c:?}");
+        assert_eq!(c.last_frame_rejected.as_deref(), rejected, "{c:?}");
+        // The age it gives is past the timeout, within two ECU cycles of it.
+        let age: f64 = c
+            .text
+            .split("no accepted frame for ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{}", c.text));
+        assert!(
+            age >= timeout_s - 1e-9 && age <= timeout_s + 2.0 * s.ecu.cycle_s + 1e-9,
+            "{age} {}",
+            c.text
+        );
+        assert!(
+            r.summary
+                .warnings
+                .iter()
+                .any(|w| w.contains("feedback-lost") && w.contains(&c.text)),
+            "{:?}",
+            r.summary.warnings
+        );
+    }
 }
 
 #[test]

@@ -113,3 +113,34 @@ fn the_speed_limit_is_sent_and_kept() {
     assert!(limited.t_750rpm_s.is_none());
     assert!(limited.bus.unwrap().plant.stats.speed_limited_steps > 10);
 }
+
+/// A vendor inverter that reports its state "not available" (MCU_OpState 15, SNA: a code the
+/// mapping leaves out) puts the ECU in its safe state for lost feedback, and the cause names the
+/// signal and the code, where the counts alone read like a lost message.
+#[test]
+fn a_state_code_the_map_lacks_is_named_as_the_safe_states_cause() {
+    let s = load(&[]);
+    let db = s.load_dbc().unwrap();
+    let text = "[[fault]]\nkind = \"inject\"\nmessage = \"MCU_Status1\"\ndirection = \"to_a\"\n\
+                at_s = 0.5\ncount = 3\nevery_s = 0.01\ne2e = \"valid\"\n\
+                signals = { MCU_OpState = 15, MCU_MotSpd = 800 }\n";
+    let sc = bsg_hil::faults::FaultScenario::parse(Path::new("sna.toml"), text, &db).unwrap();
+    let (r, _) = sim::run_with_faults(&s, TuningKind::ActiveDamping, Some(&sc)).unwrap();
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("feedback-lost"));
+    assert!(e.stats.state_unmapped >= 1);
+    let c = e.safe_cause.as_ref().unwrap();
+    assert_eq!(
+        (
+            c.message.as_str(),
+            c.cause.as_str(),
+            c.last_frame_rejected.as_deref()
+        ),
+        ("MCU_Status1.MCU_OpState", "state-unmapped", None)
+    );
+    assert!(
+        c.text.starts_with("MCU_Status1.MCU_OpState = 15:"),
+        "{}",
+        c.text
+    );
+}

@@ -129,6 +129,61 @@ pub enum Reject {
     AuthStale,
 }
 
+impl Reject {
+    /// The reason's name in reports and logs (its count's name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Reject::WrongDlc => "wrong_dlc",
+            Reject::CrcError => "crc_error",
+            Reject::CounterRepeat => "counter_repeat",
+            Reject::CounterJump => "counter_jump",
+            Reject::OutOfRange => "out_of_range",
+            Reject::Quarantined => "quarantined",
+            Reject::AuthBadMac => "auth_bad_mac",
+            Reject::AuthStale => "auth_stale",
+        }
+    }
+}
+
+/// Why a message is out of use ([`Monitor::out_of_use`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unusable {
+    /// No frame of it has arrived.
+    NeverReceived,
+    /// Frames arrived; none was accepted.
+    NeverAccepted,
+    /// Its last accepted frame is older than its timeout.
+    TimedOut,
+    /// Out of use after a second sender or a burst of bad MACs.
+    Quarantined,
+    /// Accepted frames again after a timeout, not yet `sync_frames` of them in a row.
+    NotRequalified,
+}
+
+impl Unusable {
+    /// The cause's name in reports and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Unusable::NeverReceived => "never-received",
+            Unusable::NeverAccepted => "never-accepted",
+            Unusable::TimedOut => "timed-out",
+            Unusable::Quarantined => "quarantined",
+            Unusable::NotRequalified => "not-requalified",
+        }
+    }
+}
+
+/// Why a message is out of use, and what its last frame was.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutOfUse {
+    /// The cause.
+    pub why: Unusable,
+    /// Why the last frame received was rejected (None: it was accepted, or none came).
+    pub last_reject: Option<Reject>,
+    /// Age of the last accepted frame (None: none yet).
+    pub age_s: Option<f64>,
+}
+
 /// Verdict on one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -264,6 +319,8 @@ struct MsgState {
     streak: u32,
     qualified: bool,
     last_ok: bool,
+    /// Why the last rejected frame was rejected.
+    last_reject: Option<Reject>,
     stale_counted: bool,
     values: Vec<f64>,
     scratch: Vec<f64>,
@@ -352,6 +409,7 @@ impl Monitor {
                 streak: 0,
                 qualified: false,
                 last_ok: false,
+                last_reject: None,
                 stale_counted: true,
                 values: vec![f64::NAN; m.signals.len()],
                 scratch: vec![f64::NAN; m.signals.len()],
@@ -527,6 +585,7 @@ impl Monitor {
                     Reject::AuthStale => c.auth_stale += 1,
                 }
                 st.last_ok = false;
+                st.last_reject = Some(r);
                 st.streak = 0;
                 Verdict::Rejected(r)
             }
@@ -582,6 +641,36 @@ impl Monitor {
             _ => false,
         };
         fresh && st.qualified
+    }
+
+    /// Why message `mi` is not [`Self::usable`] at `t_s` (None: it is); off the hot path, for
+    /// naming the cause of a reaction.
+    pub fn out_of_use(&self, mi: usize, t_s: f64) -> Option<OutOfUse> {
+        if self.usable(mi, t_s) {
+            return None;
+        }
+        let st = &self.states[mi];
+        let fresh = match (st.last_good_s, st.timeout_s) {
+            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
+            (Some(_), None) => true,
+            _ => false,
+        };
+        let why = if st.first_rx_s.is_none() {
+            Unusable::NeverReceived
+        } else if st.last_good_s.is_none() {
+            Unusable::NeverAccepted
+        } else if t_s < st.quarantine_until_s {
+            Unusable::Quarantined
+        } else if !fresh {
+            Unusable::TimedOut
+        } else {
+            Unusable::NotRequalified
+        };
+        Some(OutOfUse {
+            why,
+            last_reject: if st.last_ok { None } else { st.last_reject },
+            age_s: st.last_good_s.map(|g| t_s - g),
+        })
     }
 
     /// Whether message `mi` had a second sender since the last call, under `second_sender =

@@ -13,6 +13,7 @@ use super::arming::{
     ArmDecision, Arming, ArmingConfig, ArmingMode, ArmingReport, Envelope, EnvelopeConfig,
     EnvelopeCounts, PreView,
 };
+use super::cause::{self, intern, Cause, CauseReport};
 use super::safety::{Implausible, InverterState, OpMode, SafetyConfig, SpeedPlausibility};
 use super::{read, read_code, usable, Fields, Outbox, Resolved, RoleId, TxCounts};
 use crate::bus::{Bus, BusStatus};
@@ -70,6 +71,10 @@ pub struct EcuNodeReport {
     pub safe_entries: u64,
     /// The last reason for it.
     pub safe_reason: Option<SafeReason>,
+    /// What took the feedback or the engine's status out of use at that entry: the message,
+    /// why, its last frame's rejection (for `feedback-lost` and `engine-status-lost`).
+    #[serde(default)]
+    pub safe_cause: Option<CauseReport>,
     /// The first plausibility failure.
     pub first_implausible: Option<Implausible>,
     /// Cycles in which the last request was held for want of a fresh speed.
@@ -110,6 +115,10 @@ pub struct EcuNode {
     first_io_s: Option<f64>,
     plaus: SpeedPlausibility,
     first_implausible: Option<Implausible>,
+    /// The cause of the last safe state's entry, where the reason has one.
+    safe_cause: Option<Cause>,
+    /// Every message's name, interned (events carry them without allocating).
+    msg_names: Vec<&'static str>,
     arming: Arming,
     envelope: Envelope,
     margin: (f64, f64),
@@ -195,6 +204,8 @@ impl EcuNode {
                 .fold(0.0, f64::max),
             plaus: SpeedPlausibility::new(p.safety),
             first_implausible: None,
+            safe_cause: None,
+            msg_names: db.messages.iter().map(|m| intern(&m.name)).collect(),
             stats: EcuNodeStats::default(),
         })
     }
@@ -378,15 +389,37 @@ impl EcuNode {
             }
         }
         if self.ecu.safe_entries() > before {
-            let reason = self.ecu.safe_reason().map_or("?", |r| r.name());
+            let reason = self.ecu.safe_reason();
             events.push(Event {
                 t_s,
                 node: "ecu",
                 kind: EventKind::Safety {
                     action: "safe-state",
-                    reason,
+                    reason: reason.map_or("?", |r| r.name()),
                 },
             });
+            // Which message, and why: what the counts alone leave to be worked out.
+            let (mon, roles) = (&self.mon, &self.roles);
+            self.safe_cause = match reason {
+                Some(SafeReason::FeedbackLost) => cause::find(
+                    mon,
+                    roles,
+                    &[R::BsgSpeed, R::InverterState],
+                    Some((R::InverterState, inv_state.is_some())),
+                    t_s,
+                ),
+                Some(SafeReason::EngineStatusLost) => {
+                    cause::find(mon, roles, &[R::CrankSpeed, R::EngineState], None, t_s)
+                }
+                _ => None,
+            };
+            if let Some(c) = &self.safe_cause {
+                events.push(Event {
+                    t_s,
+                    node: "ecu",
+                    kind: c.event(&self.msg_names),
+                });
+            }
         }
         // A failed start ends the run's purpose with its own reaction (torque 0, fuel off):
         // warned, as a safe state is.
@@ -520,6 +553,7 @@ impl EcuNode {
             tx: self.out.report(),
             safe_entries: self.ecu.safe_entries(),
             safe_reason: self.ecu.safe_reason(),
+            safe_cause: self.safe_cause.map(|c| c.report(&self.db)),
             first_implausible: self.first_implausible,
             held_cycles: self.ecu.held_cycles(),
             handshake_cycles: self.ecu.handshake_cycles(),

@@ -11,6 +11,7 @@
 //! ±M_max), no signal plays two roles and no message has two senders.
 
 pub mod arming;
+pub mod cause;
 pub mod ecu;
 pub mod plant;
 pub mod roles;

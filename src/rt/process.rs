@@ -282,6 +282,20 @@ pub fn log_event_at(e: &Event, quiet: bool) {
             tracing::warn!(node, t_s, total, "bus send/receive errors")
         }
         EventKind::Note { what, value } => tracing::info!(node, t_s, what, value, "note"),
+        EventKind::Cause {
+            message,
+            cause,
+            last_frame_rejected,
+            value,
+        } => tracing::warn!(
+            node,
+            t_s,
+            message,
+            cause,
+            last_frame_rejected,
+            value,
+            "the reaction's cause"
+        ),
         EventKind::Exit { exit } => tracing::info!(node, t_s, exit = exit.name(), "loop ended"),
         EventKind::Deactivated { cycles } => {
             tracing::info!(node, t_s, cycles, "safe deactivation done")

@@ -147,6 +147,17 @@ pub enum EventKind {
         /// A figure.
         value: f64,
     },
+    /// What took an input out of use when the node reacted ([`crate::node::cause`]).
+    Cause {
+        /// The message.
+        message: &'static str,
+        /// Why it was out of use (`timed-out`, `state-unmapped`, ...).
+        cause: &'static str,
+        /// Why its last frame was rejected (empty: it was not).
+        last_frame_rejected: &'static str,
+        /// The last accepted frame's age, s (NaN: none), or the state code received.
+        value: f64,
+    },
     /// The loop ended.
     Exit {
         /// Why.

@@ -744,9 +744,14 @@ pub fn run_logged(
         // timeout, a plausibility limit) without one: said either way.
         if b.ecu.safe_entries > 0 {
             summary.warnings.push(format!(
-                "the ECU entered its safe state {} time(s) (last reason: {}{})",
+                "the ECU entered its safe state {} time(s) (last reason: {}{}{})",
                 b.ecu.safe_entries,
                 b.ecu.safe_reason.map_or("?", |r| r.name()),
+                b.ecu
+                    .safe_cause
+                    .as_ref()
+                    .map(|c| format!(": {}", c.text))
+                    .unwrap_or_default(),
                 b.ecu
                     .first_implausible
                     .as_ref()

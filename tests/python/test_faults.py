@@ -194,6 +194,9 @@ def test_burst_drop_beyond_the_timeout_safe_state_then_re_arm(runs):
     e = r["ecu"]
     assert e["node"]["safe_entries"] == 1 and e["node"]["safe_reason"] == "feedback-lost"
     assert rx(e, "INV_Status")["timeouts"] == 1
+    # The cause names the message: the frames stopped (the last one received was good).
+    c = e["node"]["safe_cause"]
+    assert (c["message"], c["cause"], c["last_frame_rejected"]) == ("INV_Status", "timed-out", None), c
     last, t_safe = safe_reaction_s(r, drops[0]["t"])
     assert t_safe - last <= TIMEOUT_S + CYCLE_S + 1e-4, t_safe - last
     # No torque requested while the feedback is invalid: every request after the last status
