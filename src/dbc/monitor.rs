@@ -156,7 +156,8 @@ pub enum Unusable {
     TimedOut,
     /// Out of use after a second sender or a burst of bad MACs.
     Quarantined,
-    /// Accepted frames again after a timeout, not yet `sync_frames` of them in a row.
+    /// Frames accepted, not yet `sync_frames` of them in a row since start-up or the last
+    /// timeout.
     NotRequalified,
 }
 

@@ -139,7 +139,7 @@ impl Cause {
                         m.name
                     ),
                     Unusable::NotRequalified => format!(
-                        "{}: accepted frames again, not yet enough in a row (monitor sync_frames)",
+                        "{}: frames accepted, not yet bus.monitor.sync_frames of them in a row since start-up or the timeout",
                         m.name
                     ),
                 };
