@@ -161,8 +161,11 @@ fn keygen(file: &std::path::Path) -> anyhow::Result<()> {
 fn init_logging(format: LogFormat) {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    // Colour only for a terminal: a log redirected to a file stays plain text.
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let b = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(tty)
         .with_writer(std::io::stderr);
     let _ = match format {
         LogFormat::Human => b.with_target(false).try_init(),

@@ -371,7 +371,8 @@ pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
     // still waited is a refusal too (never "done" unarmed after --arm).
     let a = &f.node.arming;
     let unmet = || {
-        a.preconditions
+        let list = a
+            .preconditions
             .iter()
             .filter(|p| !p.1)
             .map(|p| match p.2 {
@@ -379,7 +380,15 @@ pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
                 None => p.0.clone(),
             })
             .collect::<Vec<_>>()
-            .join(", ")
+            .join(", ");
+        if list.is_empty() {
+            // Each held at the last cycle, not yet for long enough.
+            "none at the last cycle, but they had not yet held for arming.precondition_cycles \
+             cycles in a row"
+                .to_string()
+        } else {
+            list
+        }
     };
     let ended_unarmed = a.mode == bsg_hil::node::arming::ArmingMode::Confirmed
         && a.armed_at_s.is_none()

@@ -14,7 +14,7 @@
 //! | `running` | engine took over | — | speed control released: torque 0 (the paper's step), or the `[ecu.release]` hand-over (ramp, friction compensation, idle damping: [`release`]); inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | StartEngine → `cranking` is not offered: Stop, then StartEngine | torque 0, inverter standby, fuel off |
 //! | `safe-state` | in cranking or running: the inverter status timed out (usable before), the BSG speed failed plausibility, or the inverter reports its fault state | ReArm command while the feedback is usable and plausible → `rearming` | torque 0, inverter mode Off, fuel as it was |
-//! | `rearming` | ReArm in `safe-state`, `standby` or `start-failed` (also while the inverter reports its latched fault: that is what re-arming clears; e.g. an ECU restarted after a crash finds the inverter faulted) | after `REARM_CYCLES` cycles → `standby`; the timed first start is then not taken, only StartEngine | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
+//! | `rearming` | ReArm in `safe-state`, `standby` or `start-failed` (also while the inverter reports its latched fault: that is what re-arming clears; e.g. an ECU restarted after a crash finds the inverter faulted) | after `REARM_CYCLES` cycles, once the inverter no longer reports its fault (at most `REARM_MAX_S`) → `standby`; the timed first start is then not taken, only StartEngine | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
 //!
 //! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
@@ -121,9 +121,15 @@ const STALLED_RAD_S: f64 = 400.0 * std::f64::consts::PI / 30.0;
 /// Start/stop arms once the car has gone faster than this since the engine's last start.
 const MOVED_KMH: f64 = 5.0;
 
-/// Cycles of the re-enable sequence sent while re-arming (the inverter needs
-/// `safety.reset_frames`, default 3; two more for margin).
+/// Cycles of the re-enable sequence sent while re-arming at least (the bench's inverter needs
+/// `safety.reset_frames`, default 3; two more for margin). The sequence goes on while the
+/// inverter still reports its fault, up to [`REARM_MAX_S`]: a vendor's may want the reset
+/// request for 100 ms or more.
 pub const REARM_CYCLES: u32 = 5;
+
+/// The longest re-enable sequence: an inverter that still reports its fault after it is left
+/// so (the ECU in standby; a start is refused, and said so, until a re-arm clears it).
+pub const REARM_MAX_S: f64 = 1.0;
 
 impl EcuState {
     /// Every state, in code order.
@@ -170,12 +176,13 @@ impl EcuState {
     }
 }
 
-/// ECU cycles a disabled or ready inverter has, under the torque mode, to report torque
-/// control: the request reaches it at its next cycle and its status comes back (one cycle of
-/// either loop, with room for a late frame). The controller runs meanwhile, as across any loop
-/// delay. Past them the ECU falls back on the handshake (standby until ready, then the torque
-/// mode at 0 N m) with its controller reset, so torque starts from zero once the inverter
-/// reports torque control.
+/// ECU cycles a disabled inverter has, under the torque mode at 0 N m, to report torque
+/// control (many go there from standby on the mode request): the request reaches it at its
+/// next cycle and its status comes back (one cycle of either loop, with room for a late frame).
+/// Past them the ECU falls back on the handshake: standby until the inverter reports ready (a
+/// strict one needs the standby request to get there), then the torque mode at 0 N m. No torque
+/// is asked for before the inverter reports torque control, and the controller is held reset
+/// until then, so torque starts from zero.
 pub const ENTRY_CYCLES: u32 = 3;
 
 /// What the inverter's reported state means for a torque request.
@@ -296,6 +303,8 @@ pub struct Ecu {
     /// Those ran out: the handshake (standby until ready, then 0 N m) until torque control.
     handshake: bool,
     rearm_left: u32,
+    /// When the re-enable sequence began.
+    rearm_t0_s: f64,
     safe_reason: Option<SafeReason>,
     safe_entries: u64,
     hybrid: Option<hybrid::HybridConfig>,
@@ -352,6 +361,7 @@ impl Ecu {
             entry_left: ENTRY_CYCLES,
             handshake: false,
             rearm_left: 0,
+            rearm_t0_s: 0.0,
             safe_reason: None,
             safe_entries: 0,
             hybrid: s.vehicle.then(|| s.ecu.hybrid.clone().unwrap_or_default()),
@@ -465,12 +475,20 @@ impl Ecu {
                 Some(Command::ReArm),
             ) if inp.feedback_valid => {
                 self.rearm_left = REARM_CYCLES;
+                self.rearm_t0_s = t;
                 // After a re-arm the operator starts the engine (StartEngine), never the
                 // scenario's timed first start.
                 self.started_once = true;
                 EcuState::Rearming
             }
-            (EcuState::Rearming, _, _) if self.rearm_left == 0 => EcuState::Standby,
+            // At least REARM_CYCLES, and until the inverter has left its fault (or gave no sign
+            // of leaving it for REARM_MAX_S).
+            (EcuState::Rearming, _, _)
+                if self.rearm_left == 0
+                    && (!inp.inverter_fault || t - self.rearm_t0_s >= REARM_MAX_S - 1e-9) =>
+            {
+                EcuState::Standby
+            }
             // Never a start before the inverter's status is usable: its fault state must be
             // known (an ECU restarted on a running bus finds it faulted).
             (EcuState::Standby, None, Some(Command::StartEngine)) if inp.feedback_valid => {
@@ -631,9 +649,9 @@ impl Ecu {
                 self.held_torque_nm = 0.0;
             }
             EcuState::Cranking if !torque_allowed => {
-                // The inverter is not in torque control and had its ENTRY_CYCLES (or cannot
-                // take a request): the handshake, 0 N m, the controller reset. It never winds
-                // up against torque nobody applies: torque starts from zero.
+                // The inverter is not in torque control (entering it, or the handshake): 0 N m,
+                // the controller reset. It never winds up against torque nobody applies, and
+                // torque starts from zero.
                 self.ctl.reset();
                 out.inverter_enable = torque_mode;
                 out.fuel_enable = true;
@@ -700,9 +718,9 @@ impl Ecu {
     }
 
     /// Whether torque may be asked for this cycle, and whether the torque mode is requested
-    /// (else standby). In torque control, yes. A disabled or ready inverter has ENTRY_CYCLES
-    /// under the torque mode to get there; past them the handshake: standby while it is not
-    /// ready, then the torque mode at 0 N m. Not able to take a request: standby. Restarts
+    /// (else standby). Torque only in torque control. A ready inverter gets the torque mode at
+    /// 0 N m; a disabled one too for ENTRY_CYCLES, past them the handshake: standby while it is
+    /// not ready, then the torque mode at 0 N m. Not able to take a request: standby. Restarts
     /// whenever the ECU stops wanting torque.
     fn torque_handshake(&mut self, wants_torque: bool, r: InverterReadiness) -> (bool, bool) {
         use InverterReadiness as R;
@@ -714,7 +732,7 @@ impl Ecu {
         }
         if !self.handshake && self.entry_left > 0 {
             self.entry_left -= 1;
-            return (true, true);
+            return (false, true);
         }
         self.handshake = true;
         (false, r == R::Ready)
@@ -851,20 +869,50 @@ mod tests {
             e.step(&faulted(Some(Command::StartEngine)), 1e-3).state,
             EcuState::Standby
         );
-        let o = e.step(&faulted(Some(Command::ReArm)), 1e-3);
-        assert_eq!(o.state, EcuState::Rearming);
-        let mut rearming = 1;
-        loop {
-            let o = e.step(&faulted(None), 1e-3);
-            assert_eq!(o.torque_request_nm, 0.0);
-            assert!(!o.inverter_enable);
-            if o.state != EcuState::Rearming {
-                assert_eq!(o.state, EcuState::Standby);
-                break;
+        // An inverter that clears its fault within REARM_CYCLES: the sequence is that long.
+        // One that wants the reset request for 100 cycles: it lasts until the fault clears. One
+        // that never clears it: REARM_MAX_S, then standby, the start still refused.
+        let mut last = None;
+        for clears_after in [1usize, 100, usize::MAX] {
+            let mut e = ecu();
+            let o = e.step(&faulted(Some(Command::ReArm)), 1e-3);
+            assert_eq!(o.state, EcuState::Rearming);
+            let mut rearming = 1;
+            loop {
+                let inp = if rearming < clears_after {
+                    faulted(None)
+                } else {
+                    EcuInputs::fresh(0.0, 0.0, false)
+                };
+                let o = e.step(&inp, 1e-3);
+                assert_eq!(o.torque_request_nm, 0.0);
+                assert!(!o.inverter_enable);
+                if o.state != EcuState::Rearming {
+                    assert_eq!(o.state, EcuState::Standby);
+                    break;
+                }
+                rearming += 1;
             }
-            rearming += 1;
+            let want = match clears_after {
+                1 => REARM_CYCLES as usize,
+                usize::MAX => (REARM_MAX_S / 1e-3).round() as usize,
+                n => n,
+            };
+            assert_eq!(rearming, want, "clears after {clears_after}");
+            last = Some(e);
         }
-        assert_eq!(rearming, REARM_CYCLES);
+        let mut never = last.unwrap();
+        assert_eq!(
+            never.step(&faulted(Some(Command::StartEngine)), 1e-3).state,
+            EcuState::Standby
+        );
+        // The inverter that cleared at once, again from the top.
+        let mut e = ecu();
+        e.step(&faulted(Some(Command::ReArm)), 1e-3);
+        for _ in 0..REARM_CYCLES {
+            e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
+        }
+        assert_eq!(e.state(), EcuState::Standby);
         // Fault cleared: no timed start after a re-arm, only the command.
         for _ in 0..10 {
             let o = e.step(&EcuInputs::fresh(0.0, 0.0, false), 1e-3);
@@ -974,8 +1022,9 @@ mod tests {
     }
 
     /// A vendor's inverter that needs a standby request before it is ready (it stays disabled
-    /// under the torque mode): the ECU asks for torque for ENTRY_CYCLES only, then for standby
-    /// at 0 N m with its controller reset; once the inverter is ready, the torque mode at 0 N m;
+    /// under the torque mode): the ECU asks for the torque mode at 0 N m for ENTRY_CYCLES, then
+    /// for standby at 0 N m with its controller reset; once the inverter is ready, the torque
+    /// mode at 0 N m (never a torque before it reports torque control);
     /// once it reports torque control, the controller starts from zero, so the first requests
     /// are those of a start from rest (not 70 N m wound up against no torque, as before).
     #[test]
@@ -1009,11 +1058,12 @@ mod tests {
             .iter()
             .position(|o| o.state == EcuState::Cranking)
             .unwrap();
-        // ENTRY_CYCLES under the torque mode, the controller running (as across a loop delay).
+        // ENTRY_CYCLES under the torque mode at 0 N m (the inverter is not in torque control).
         let entry = &out[crank..crank + ENTRY_CYCLES as usize];
-        assert!(entry.iter().all(|o| o.inverter_enable), "{entry:?}");
         assert!(
-            entry[ENTRY_CYCLES as usize - 1].torque_request_nm > 0.0,
+            entry
+                .iter()
+                .all(|o| o.inverter_enable && o.torque_request_nm == 0.0),
             "{entry:?}"
         );
         // Then standby at 0 N m while disabled; the torque mode at 0 N m while ready.
@@ -1028,10 +1078,7 @@ mod tests {
         for (a, b) in resumed.iter().zip(&free) {
             assert!((a - b).abs() < 1e-9, "{resumed:?} vs {free:?}");
         }
-        assert_eq!(
-            e.handshake_cycles(),
-            110 - crank as u64 - u64::from(ENTRY_CYCLES)
-        );
+        assert_eq!(e.handshake_cycles(), 110 - crank as u64);
         // An inverter in init (or unable to take a request): standby, no torque, at once.
         let mut e = ecu();
         for _ in 0..30 {

@@ -104,13 +104,13 @@ impl Cause {
             Cause::Message { mi, out } => EventKind::Cause {
                 message: names[mi],
                 cause: out.why.name(),
-                last_frame_rejected: out.last_reject.map_or("", Reject::name),
+                last_frame_rejected: out.last_reject.map_or("none", Reject::name),
                 value: out.age_s.unwrap_or(f64::NAN),
             },
             Cause::StateUnmapped { mi, code, .. } => EventKind::Cause {
                 message: names[mi],
                 cause: "state-unmapped",
-                last_frame_rejected: "",
+                last_frame_rejected: "none",
                 value: code,
             },
         }

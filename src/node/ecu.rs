@@ -421,9 +421,43 @@ impl EcuNode {
                 });
             }
         }
+        // A start asked for and not taken: said why (it was dropped silently before).
+        let now = self.ecu.state();
+        if inp.command == Some(Command::StartEngine)
+            && now != crate::ecu::EcuState::Cranking
+            && matches!(
+                was,
+                crate::ecu::EcuState::Standby
+                    | crate::ecu::EcuState::SafeState
+                    | crate::ecu::EcuState::StartFailed
+                    | crate::ecu::EcuState::Rearming
+            )
+        {
+            use crate::ecu::EcuState as S;
+            let reason = if inp.inverter_fault {
+                "the inverter reports its fault: re-arm first (BENCH_Control Command 2)"
+            } else if matches!(was, S::SafeState | S::StartFailed) {
+                "the ECU is stopped: re-arm first (BENCH_Control Command 2)"
+            } else if was == S::Rearming {
+                "the ECU is re-arming: start once it is back in standby"
+            } else if !inp.feedback_valid {
+                "the inverter's status is not usable"
+            } else if inp.engine_status_lost {
+                "the engine's status is lost"
+            } else {
+                "a safety check does not hold (see the report)"
+            };
+            events.push(Event {
+                t_s,
+                node: "ecu",
+                kind: EventKind::Safety {
+                    action: "start-refused",
+                    reason,
+                },
+            });
+        }
         // A failed start ends the run's purpose with its own reaction (torque 0, fuel off):
         // warned, as a safe state is.
-        let now = self.ecu.state();
         if now == crate::ecu::EcuState::StartFailed && was != now {
             events.push(Event {
                 t_s,

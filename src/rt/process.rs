@@ -12,7 +12,7 @@ use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 
-use super::clock::{now_ns, MonotonicClock};
+use super::clock::{now_ns, Clock, MonotonicClock};
 use super::runner::{self, Event, EventKind, Node, RingSink, RunConfig, Sink, Task, TaskReport};
 use super::settings::{apply, RtSettings};
 use crate::bus::Bus;
@@ -136,10 +136,29 @@ where
         .spawn(move || {
             let mut node = node;
             let mut bus = bus;
-            let warnings = apply(&rt_settings);
+            let mut warnings = apply(&rt_settings);
             let _ = ready_tx.send(());
             let (start_ns, end_at_ns) = start_rx.recv().unwrap_or_else(|_| (now_ns(), None));
             node.clock_origin(start_ns);
+            // Frames queued while the process waited for its start (a peer that ran before it)
+            // are stale: read away at the start time, not judged in the first cycle as if they
+            // had all just arrived (their intervals would read as jitter and early frames).
+            // Read 200 us before the start, so that no peer's first frame (a peer started at the
+            // same time) is read away; not at all when the start is that close or past.
+            let mut clock = MonotonicClock;
+            let flush_at_ns = start_ns - 200_000;
+            let mut stale = 0u64;
+            if clock.now_ns() < flush_at_ns {
+                clock.sleep_until_ns(flush_at_ns);
+                while stale < 1_000_000 && matches!(bus.try_recv(), Ok(Some(_))) {
+                    stale += 1;
+                }
+            }
+            if stale > 0 {
+                warnings.push(format!(
+                    "{stale} frame(s) received before the start time were discarded (stale)"
+                ));
+            }
             let run_cfg = RunConfig {
                 start_ns,
                 end_s: end_at_ns.map_or(end_s, |e| Some((e - start_ns) as f64 * 1e-9)),
@@ -152,7 +171,6 @@ where
                 period_ns,
                 phase_ns,
             }];
-            let mut clock = MonotonicClock;
             let mut reports = runner::run(
                 &mut clock,
                 &mut tasks,

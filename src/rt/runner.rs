@@ -153,7 +153,7 @@ pub enum EventKind {
         message: &'static str,
         /// Why it was out of use (`timed-out`, `state-unmapped`, ...).
         cause: &'static str,
-        /// Why its last frame was rejected (empty: it was not).
+        /// Why its last frame was rejected (`none`: it was not).
         last_frame_rejected: &'static str,
         /// The last accepted frame's age, s (NaN: none), or the state code received.
         value: f64,
