@@ -110,3 +110,96 @@ fn garbage_and_unknown_frames_never_become_torque() {
         .unwrap();
     assert!(req.rejected > 0 && req.counts.accepted <= req.counts.received);
 }
+
+/// An inverter that reports its fault: a StartEngine is refused, and said so (it was dropped
+/// silently); a re-arm holds the reset request until the inverter leaves its fault (a vendor's
+/// wants it for 100 ms, longer than the bench's 5 cycles), then a StartEngine is taken.
+#[test]
+fn a_start_on_a_faulted_inverter_is_refused_aloud_and_the_reset_waits_for_the_fault() {
+    use bsg_hil::dbc::tx::TxScheduler;
+    use bsg_hil::ecu::EcuState;
+    use bsg_hil::node::safety::InverterState;
+    use bsg_hil::rt::runner::{Event, EventKind};
+    let (s, db, r) = setup();
+    let mut ecu =
+        EcuNode::new(&s.ecu_node_params(), &db, r, TuningKind::ActiveDamping, 0.0).unwrap();
+    let mut tx = TxScheduler::new(&db, &["INV_Status", "ENG_Status"], 0.0).unwrap();
+    let msg = |name: &str| db.by_name(name).unwrap();
+    let sig = |name: &str, s: &str| {
+        let m = msg(name).1;
+        m.signals.iter().position(|x| x.name == s).unwrap()
+    };
+    let (inv, eng, cmd) = (
+        msg("INV_Status").0,
+        msg("ENG_Status").0,
+        msg("BENCH_Control").0,
+    );
+    let mut inv_v = vec![0.0; msg("INV_Status").1.signals.len()];
+    let eng_v = vec![0.0; msg("ENG_Status").1.signals.len()];
+    let mut cmd_v = vec![0.0; msg("BENCH_Control").1.signals.len()];
+    let (state, command) = (
+        sig("INV_Status", "InvState"),
+        sig("BENCH_Control", "Command"),
+    );
+    let clears_at = 160;
+    let mut events: Vec<Event> = Vec::new();
+    let mut states = Vec::new();
+    for k in 0..400usize {
+        let t = k as f64 * 1e-3;
+        let code = if k < clears_at {
+            InverterState::Fault
+        } else {
+            InverterState::Ready
+        };
+        inv_v[state] = f64::from(code.code());
+        let mut inbox = Vec::new();
+        let mut f = Frame::new(0, false, &[]);
+        tx.build(inv, &inv_v, &mut f).unwrap();
+        inbox.push(f.clone());
+        if k % 10 == 0 {
+            tx.build(eng, &eng_v, &mut f).unwrap();
+            inbox.push(f.clone());
+        }
+        // StartEngine on the faulted inverter, ReArm, StartEngine once it is ready.
+        if let Some(c) = match k {
+            50 => Some(1.0),
+            60 => Some(2.0),
+            300 => Some(1.0),
+            _ => None,
+        } {
+            cmd_v[command] = c;
+            tx.build(cmd, &cmd_v, &mut f).unwrap();
+            inbox.push(f.clone());
+        }
+        let mut bus = Flaky { n: 2, inbox };
+        let out = ecu.io(t, &mut bus, &mut events);
+        assert!(out.torque_request_nm == 0.0 || k > 300, "{k}: {out:?}");
+        states.push(ecu.ecu.state());
+    }
+    let refused: Vec<&str> = events
+        .iter()
+        .filter_map(|e| match e.kind {
+            EventKind::Safety {
+                action: "start-refused",
+                reason,
+            } => Some(reason),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(refused.len(), 1, "{events:?}");
+    assert!(
+        refused[0].contains("inverter reports its fault"),
+        "{refused:?}"
+    );
+    assert_eq!(states[55], EcuState::Standby);
+    // The reset request lasts while the inverter reports its fault, and ends soon after.
+    assert!(
+        states[61..clears_at]
+            .iter()
+            .all(|&s| s == EcuState::Rearming),
+        "{:?}",
+        &states[55..clears_at + 5]
+    );
+    assert_eq!(states[clears_at + 3], EcuState::Standby);
+    assert_eq!(states[305], EcuState::Cranking);
+}
