@@ -155,10 +155,10 @@ fn a_start_on_a_faulted_inverter_is_refused_aloud_and_the_reset_waits_for_the_fa
         let mut inbox = Vec::new();
         let mut f = Frame::new(0, false, &[]);
         tx.build(inv, &inv_v, &mut f).unwrap();
-        inbox.push(f.clone());
+        inbox.push(f);
         if k % 10 == 0 {
             tx.build(eng, &eng_v, &mut f).unwrap();
-            inbox.push(f.clone());
+            inbox.push(f);
         }
         // StartEngine on the faulted inverter, ReArm, StartEngine once it is ready.
         if let Some(c) = match k {
@@ -169,7 +169,7 @@ fn a_start_on_a_faulted_inverter_is_refused_aloud_and_the_reset_waits_for_the_fa
         } {
             cmd_v[command] = c;
             tx.build(cmd, &cmd_v, &mut f).unwrap();
-            inbox.push(f.clone());
+            inbox.push(f);
         }
         let mut bus = Flaky { n: 2, inbox };
         let out = ecu.io(t, &mut bus, &mut events);

@@ -247,6 +247,7 @@ pub const BOUNDS: &[Bound] = &[
     b("ecu.setpoint_weight", 0.0, 1.0, "a set-point weight"),
     b("ecu.min_stability_margin", 0.0, 0.5, "1 − |z|max"),
     b("ecu.notch_q", 0.05, 100.0, "a notch's quality"),
+    b("ecu.fault_reset_s", 0.0, 10.0, "an inverter's fault-reset hold"),
     b("ecu.start.begin_s", 0.0, 86_400.0, "a time"),
     b(
         "ecu.start.crank_speed_rpm",

@@ -305,6 +305,8 @@ pub struct Ecu {
     rearm_left: u32,
     /// When the re-enable sequence began.
     rearm_t0_s: f64,
+    /// `ecu.fault_reset_s`: a fixed length of the sequence.
+    fault_reset_s: Option<f64>,
     safe_reason: Option<SafeReason>,
     safe_entries: u64,
     hybrid: Option<hybrid::HybridConfig>,
@@ -362,6 +364,7 @@ impl Ecu {
             handshake: false,
             rearm_left: 0,
             rearm_t0_s: 0.0,
+            fault_reset_s: s.ecu.fault_reset_s,
             safe_reason: None,
             safe_entries: 0,
             hybrid: s.vehicle.then(|| s.ecu.hybrid.clone().unwrap_or_default()),
@@ -485,7 +488,11 @@ impl Ecu {
             // of leaving it for REARM_MAX_S).
             (EcuState::Rearming, _, _)
                 if self.rearm_left == 0
-                    && (!inp.inverter_fault || t - self.rearm_t0_s >= REARM_MAX_S - 1e-9) =>
+                    && match self.fault_reset_s {
+                        // The manual's time, then standby (which may be what clears it).
+                        Some(hold_s) => t - self.rearm_t0_s >= hold_s - 1e-9,
+                        None => !inp.inverter_fault || t - self.rearm_t0_s >= REARM_MAX_S - 1e-9,
+                    } =>
             {
                 EcuState::Standby
             }
@@ -906,6 +913,20 @@ mod tests {
             never.step(&faulted(Some(Command::StartEngine)), 1e-3).state,
             EcuState::Standby
         );
+        // A manual's fixed hold (`ecu.fault_reset_s` = 0.1 s): 100 cycles, then standby though
+        // the inverter still reports its fault (its standby request is what clears it).
+        let sc = crate::config::Scenario::load(
+            Path::new("config/engine-start.toml"),
+            &["ecu.fault_reset_s=0.1".to_string()],
+        )
+        .unwrap();
+        let mut e = Ecu::new(&sc.ecu_params(), TuningKind::ActiveDamping).unwrap();
+        e.step(&faulted(Some(Command::ReArm)), 1e-3);
+        let mut rearming = 1;
+        while e.step(&faulted(None), 1e-3).state == EcuState::Rearming {
+            rearming += 1;
+        }
+        assert_eq!(rearming, 100);
         // The inverter that cleared at once, again from the top.
         let mut e = ecu();
         e.step(&faulted(Some(Command::ReArm)), 1e-3);

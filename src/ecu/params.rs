@@ -67,6 +67,12 @@ pub struct EcuConfig {
     /// a precondition of arming on real hardware.
     #[serde(default = "default_margin")]
     pub min_stability_margin: f64,
+    /// How long a re-arm holds the inverter's fault-reset request before it asks for standby,
+    /// whatever the inverter reports meanwhile (a vendor's manual: "fault reset for 100 ms, then
+    /// standby"). Absent: at least `REARM_CYCLES` cycles and until the inverter no longer
+    /// reports its fault, at most `REARM_MAX_S`.
+    #[serde(default)]
+    pub fault_reset_s: Option<f64>,
     /// Quality of the measurement notch at Ω0 that the fit to the loop adds (1: about one octave
     /// wide).
     #[serde(default = "default_notch_q")]
