@@ -446,6 +446,31 @@ fn a_safe_states_cause_names_the_message_and_why() {
     }
 }
 
+/// An inverter that latches its fault (the torque requests stopped past its timeout): the cause
+/// gives the state code and fault bits it reported, as the DBC names them.
+#[test]
+fn an_inverter_faults_cause_gives_its_state_and_fault_bits() {
+    let (s, db) = scenario(&[]);
+    let text = "[[fault]]\nkind = \"drop\"\nmessage = \"ECU_TorqueReq\"\n\
+                direction = \"a_to_b\"\nat_s = 0.05\nduration_s = 0.03\n";
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("inverter-fault"));
+    let c = e.safe_cause.as_ref().unwrap();
+    assert_eq!(
+        (c.message.as_str(), c.cause.as_str()),
+        ("INV_Status.InvState", "inverter-fault")
+    );
+    // The bench's fault code and its request-timeout bit (src/node/safety.rs).
+    let fault = bsg_hil::node::safety::InverterState::Fault.code();
+    let bit = bsg_hil::node::safety::bit::TIMEOUT;
+    assert_eq!(
+        c.text,
+        format!("INV_Status.InvState = {fault}: the inverter reports its fault, INV_Status.FaultBits = {bit}")
+    );
+}
+
 #[test]
 fn a_run_repeats_exactly_from_its_seed() {
     let (s, db) = scenario(&[]);

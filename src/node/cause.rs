@@ -45,6 +45,17 @@ pub enum Cause {
         /// Why.
         out: OutOfUse,
     },
+    /// The inverter reported its fault state.
+    InverterFault {
+        /// Database index of the state's message.
+        mi: usize,
+        /// Of the state signal.
+        sig: usize,
+        /// The state code received.
+        code: f64,
+        /// The fault bits' signal and value, where bound.
+        faults: Option<(usize, usize, f64)>,
+    },
     /// The message was usable, but its state signal carried a code the binding maps to no
     /// state.
     StateUnmapped {
@@ -62,8 +73,8 @@ pub enum Cause {
 pub struct CauseReport {
     /// The message (`Message` or `Message.Signal` for a state code).
     pub message: String,
-    /// `never-received`, `never-accepted`, `timed-out`, `quarantined`, `not-requalified` or
-    /// `state-unmapped`.
+    /// `never-received`, `never-accepted`, `timed-out`, `quarantined`, `not-requalified`,
+    /// `state-unmapped` or `inverter-fault`.
     pub cause: String,
     /// Why the last frame received was rejected (the monitor's count's name), if it was.
     pub last_frame_rejected: Option<String>,
@@ -97,6 +108,20 @@ pub fn find(
     })
 }
 
+/// The inverter's reported fault: its state code and fault bits as received.
+pub fn inverter_fault(mon: &Monitor, roles: &Resolved) -> Option<Cause> {
+    let b = roles.get(RoleId::InverterState)?;
+    let faults = roles
+        .get(RoleId::InverterFaults)
+        .map(|f| (f.at.msg, f.at.sig, mon.values(f.at.msg)[f.at.sig]));
+    Some(Cause::InverterFault {
+        mi: b.at.msg,
+        sig: b.at.sig,
+        code: mon.values(b.at.msg)[b.at.sig],
+        faults,
+    })
+}
+
 impl Cause {
     /// The event that tells it (no allocation: `names` are the interned message names).
     pub fn event(&self, names: &[&'static str]) -> EventKind {
@@ -106,6 +131,12 @@ impl Cause {
                 cause: out.why.name(),
                 last_frame_rejected: out.last_reject.map_or("none", Reject::name),
                 value: out.age_s.unwrap_or(f64::NAN),
+            },
+            Cause::InverterFault { mi, code, .. } => EventKind::Cause {
+                message: names[mi],
+                cause: "inverter-fault",
+                last_frame_rejected: "none",
+                value: code,
             },
             Cause::StateUnmapped { mi, code, .. } => EventKind::Cause {
                 message: names[mi],
@@ -154,6 +185,27 @@ impl Cause {
                     cause: out.why.name().into(),
                     last_frame_rejected: out.last_reject.map(|r| r.name().into()),
                     text,
+                }
+            }
+            Cause::InverterFault {
+                mi,
+                sig,
+                code,
+                faults,
+            } => {
+                let m = &db.messages[mi];
+                let name = format!("{}.{}", m.name, m.signals[sig].name);
+                let bits = faults
+                    .map(|(fm, fs, v)| {
+                        let f = &db.messages[fm];
+                        format!(", {}.{} = {v}", f.name, f.signals[fs].name)
+                    })
+                    .unwrap_or_default();
+                CauseReport {
+                    text: format!("{name} = {code}: the inverter reports its fault{bits}"),
+                    message: name,
+                    cause: "inverter-fault".into(),
+                    last_frame_rejected: None,
                 }
             }
             Cause::StateUnmapped { mi, sig, code } => {

@@ -411,6 +411,7 @@ impl EcuNode {
                 Some(SafeReason::EngineStatusLost) => {
                     cause::find(mon, roles, &[R::CrankSpeed, R::EngineState], None, t_s)
                 }
+                Some(SafeReason::InverterFault) => cause::inverter_fault(mon, roles),
                 _ => None,
             };
             if let Some(c) = &self.safe_cause {
