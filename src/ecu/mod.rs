@@ -14,7 +14,7 @@
 //! | `running` | engine took over | — | speed control released: torque 0 (the paper's step), or the `[ecu.release]` hand-over (ramp, friction compensation, idle damping: [`release`]); inverter on, fuel on |
 //! | `start-failed` | no run by the timeout | StartEngine → `cranking` is not offered: Stop, then StartEngine | torque 0, inverter standby, fuel off |
 //! | `safe-state` | in cranking or running: the inverter status timed out (usable before), the BSG speed failed plausibility, or the inverter reports its fault state | ReArm command while the feedback is usable and plausible → `rearming` | torque 0, inverter mode Off, fuel as it was |
-//! | `rearming` | ReArm in `safe-state`, `standby` or `start-failed` (also while the inverter reports its latched fault: that is what re-arming clears; e.g. an ECU restarted after a crash finds the inverter faulted) | after `REARM_CYCLES` cycles, once the inverter no longer reports its fault (at most `REARM_MAX_S`) → `standby`; the timed first start is then not taken, only StartEngine | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
+//! | `rearming` | ReArm in `safe-state`, `standby` or `start-failed` (also while the inverter reports its latched fault: that is what re-arming clears; e.g. an ECU restarted after a crash finds the inverter faulted) | after `REARM_CYCLES` cycles, once the inverter no longer reports its fault (at most `REARM_MAX_S`), or after `ecu.fault_reset_s` where set → `standby`; the timed first start is then not taken, only StartEngine | torque 0, inverter mode FaultReset, Enable 0 (the inverter's re-enable sequence) |
 //!
 //! Commands come from the DBC's `BENCH_Control` (1 StartEngine, 2 ReArm, 3 Stop).
 
