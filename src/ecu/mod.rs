@@ -131,6 +131,11 @@ pub const REARM_CYCLES: u32 = 5;
 /// so (the ECU in standby; a start is refused, and said so, until a re-arm clears it).
 pub const REARM_MAX_S: f64 = 1.0;
 
+/// How long a ReArm that came while it could not be taken (the feedback invalid for a cycle or
+/// two: a late status frame) stays asked for: taken as soon as it can be within this time, never
+/// after. A re-arm only clears a fault (zero torque, the reset request), so a late one is safe.
+pub const REARM_PENDING_S: f64 = 0.1;
+
 impl EcuState {
     /// Every state, in code order.
     pub const ALL: [EcuState; 10] = [
@@ -307,6 +312,8 @@ pub struct Ecu {
     rearm_t0_s: f64,
     /// `ecu.fault_reset_s`: a fixed length of the sequence.
     fault_reset_s: Option<f64>,
+    /// A ReArm not yet taken stays asked for until then ([`REARM_PENDING_S`]).
+    rearm_pending_until_s: f64,
     safe_reason: Option<SafeReason>,
     safe_entries: u64,
     hybrid: Option<hybrid::HybridConfig>,
@@ -365,6 +372,7 @@ impl Ecu {
             rearm_left: 0,
             rearm_t0_s: 0.0,
             fault_reset_s: s.ecu.fault_reset_s,
+            rearm_pending_until_s: f64::NEG_INFINITY,
             safe_reason: None,
             safe_entries: 0,
             hybrid: s.vehicle.then(|| s.ecu.hybrid.clone().unwrap_or_default()),
@@ -456,7 +464,26 @@ impl Ecu {
             && inp
                 .drive
                 .is_some_and(|d| d.valid && (d.pedal > 0.02 || !d.brake));
-        self.state = match (self.state, trouble, inp.command) {
+        // A ReArm stays asked for a while (a status frame late by a cycle must not lose the
+        // operator's re-arm); any other command ends it.
+        let command = match inp.command {
+            Some(Command::ReArm) => {
+                // Only where a re-arm means something: a stopped ECU.
+                if matches!(
+                    self.state,
+                    EcuState::SafeState | EcuState::Standby | EcuState::StartFailed
+                ) {
+                    self.rearm_pending_until_s = t + REARM_PENDING_S;
+                }
+                Some(Command::ReArm)
+            }
+            Some(c) => {
+                self.rearm_pending_until_s = f64::NEG_INFINITY;
+                Some(c)
+            }
+            None => (t < self.rearm_pending_until_s).then_some(Command::ReArm),
+        };
+        self.state = match (self.state, trouble, command) {
             (_, Some(reason), _)
                 if driving || matches!(self.state, EcuState::Cranking | EcuState::EngineOff) =>
             {
@@ -479,6 +506,7 @@ impl Ecu {
             ) if inp.feedback_valid => {
                 self.rearm_left = REARM_CYCLES;
                 self.rearm_t0_s = t;
+                self.rearm_pending_until_s = f64::NEG_INFINITY;
                 // After a re-arm the operator starts the engine (StartEngine), never the
                 // scenario's timed first start.
                 self.started_once = true;
@@ -970,6 +998,55 @@ mod tests {
         };
         assert_eq!(e.step(&back, 1e-3).state, EcuState::Rearming);
         assert_eq!(e.safe_entries(), 1);
+    }
+
+    /// A ReArm that comes in the one cycle the feedback is invalid (a status frame late) is
+    /// taken once it is valid again, within REARM_PENDING_S; not after, and not at all when it
+    /// came while the ECU was cranking (a later safe state is never re-armed by it).
+    #[test]
+    fn a_re_arm_during_a_feedback_glitch_is_taken_once_it_is_valid() {
+        let lost = |command| EcuInputs {
+            feedback_valid: false,
+            feedback_fresh: false,
+            command,
+            ..EcuInputs::fresh(0.0, 0.0, false)
+        };
+        let ok = EcuInputs::fresh(0.0, 0.0, false);
+        let safe = |e: &mut Ecu| {
+            for _ in 0..5 {
+                e.step(&ok, 1e-3);
+            }
+            e.step(&lost(None), 1e-3);
+            assert_eq!(e.state(), EcuState::SafeState);
+        };
+        // Valid again two cycles later: re-armed.
+        let mut e = ecu();
+        safe(&mut e);
+        e.step(&lost(Some(Command::ReArm)), 1e-3);
+        assert_eq!(e.step(&lost(None), 1e-3).state, EcuState::SafeState);
+        assert_eq!(e.step(&ok, 1e-3).state, EcuState::Rearming);
+        // Valid again only after REARM_PENDING_S: not re-armed.
+        let mut e = ecu();
+        safe(&mut e);
+        e.step(&lost(Some(Command::ReArm)), 1e-3);
+        for _ in 0..(REARM_PENDING_S / 1e-3) as usize {
+            e.step(&lost(None), 1e-3);
+        }
+        assert_eq!(e.step(&ok, 1e-3).state, EcuState::SafeState);
+        // A ReArm while cranking means nothing, and a safe state soon after stays.
+        let mut e = ecu();
+        for _ in 0..5 {
+            e.step(&ok, 1e-3);
+        }
+        assert_eq!(e.state(), EcuState::Cranking);
+        let rearm = EcuInputs {
+            command: Some(Command::ReArm),
+            ..ok
+        };
+        e.step(&rearm, 1e-3);
+        e.step(&lost(None), 1e-3);
+        assert_eq!(e.state(), EcuState::SafeState);
+        assert_eq!(e.step(&ok, 1e-3).state, EcuState::SafeState);
     }
 
     /// A second sender of the inverter's status: the safe state at once, reason `intrusion`,
