@@ -29,6 +29,12 @@ fn run(name: &str, sets: &[&str]) -> (Scenario, Database, FaultScenario, SimRun,
     (s, db, sc, r, fr.unwrap())
 }
 
+/// A run of scenario `s` under the fault scenario written in `text`.
+fn run_text(s: &Scenario, db: &Database, text: &str) -> SimRun {
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, db).unwrap();
+    sim::run_with_faults(s, s.ecu.tuning, Some(&sc)).unwrap().0
+}
+
 fn counts(r: &SimRun, plant: bool, message: &str) -> RxCounts {
     let b = r.summary.bus.as_ref().unwrap();
     let rx = if plant { &b.plant.rx } else { &b.ecu.rx };
@@ -381,8 +387,7 @@ fn an_engine_status_that_never_comes_is_a_safe_state_within_its_timeout() {
     let (s, db) = scenario(&[]);
     let text = "[[fault]]\nkind = \"drop\"\nmessage = \"ENG_Status\"\ndirection = \"b_to_a\"\n\
                 at_s = 0.0\nduration_s = 0.8\n";
-    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
-    let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let r = run_text(&s, &db, text);
     let e = &r.summary.bus.as_ref().unwrap().ecu;
     assert_eq!(e.safe_reason.map(|x| x.name()), Some("engine-status-lost"));
     let c = e.safe_cause.as_ref().unwrap();
@@ -414,8 +419,7 @@ fn a_safe_states_cause_names_the_message_and_why() {
                  direction = \"b_to_a\"\nat_s = 0.05\nduration_s = 0.05\n";
     let delayed = std::fs::read_to_string("tests/faults/delay-speed.toml").unwrap();
     for (text, rejected) in [(delayed.as_str(), None), (burst, Some("crc_error"))] {
-        let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
-        let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+        let r = run_text(&s, &db, text);
         let e = &r.summary.bus.as_ref().unwrap().ecu;
         assert_eq!(e.safe_reason.map(|x| x.name()), Some("feedback-lost"));
         let c = e.safe_cause.as_ref().expect("a cause");
@@ -453,8 +457,7 @@ fn an_inverter_faults_cause_gives_its_state_and_fault_bits() {
     let (s, db) = scenario(&[]);
     let text = "[[fault]]\nkind = \"drop\"\nmessage = \"ECU_TorqueReq\"\n\
                 direction = \"a_to_b\"\nat_s = 0.05\nduration_s = 0.03\n";
-    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
-    let (r, _) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let r = run_text(&s, &db, text);
     let e = &r.summary.bus.as_ref().unwrap().ecu;
     assert_eq!(e.safe_reason.map(|x| x.name()), Some("inverter-fault"));
     let c = e.safe_cause.as_ref().unwrap();

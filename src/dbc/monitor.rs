@@ -624,24 +624,14 @@ impl Monitor {
     /// Whether message `mi` is valid at `t_s` (see the module docs).
     pub fn valid(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
-        let fresh = match (st.last_good_s, st.timeout_s) {
-            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
-            (Some(_), None) => true,
-            _ => false,
-        };
-        fresh && st.last_ok && st.streak >= self.cfg.sync_frames
+        fresh(st, t_s) && st.last_ok && st.streak >= self.cfg.sync_frames
     }
 
     /// Whether message `mi` is usable at `t_s`: qualified once since start-up or the last
     /// timeout, and its last accepted frame younger than the timeout (see the module docs).
     pub fn usable(&self, mi: usize, t_s: f64) -> bool {
         let st = &self.states[mi];
-        let fresh = match (st.last_good_s, st.timeout_s) {
-            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
-            (Some(_), None) => true,
-            _ => false,
-        };
-        fresh && st.qualified
+        fresh(st, t_s) && st.qualified
     }
 
     /// Why message `mi` is not [`Self::usable`] at `t_s` (None: it is); off the hot path, for
@@ -651,11 +641,7 @@ impl Monitor {
             return None;
         }
         let st = &self.states[mi];
-        let fresh = match (st.last_good_s, st.timeout_s) {
-            (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
-            (Some(_), None) => true,
-            _ => false,
-        };
+        let fresh = fresh(st, t_s);
         let why = if st.first_rx_s.is_none() {
             Unusable::NeverReceived
         } else if st.last_good_s.is_none() {
@@ -741,6 +727,17 @@ pub struct MessageReport {
     pub rejected: u64,
     /// Inter-arrival statistics.
     pub jitter: Jitter,
+}
+
+/// Whether a message's last accepted frame is younger than its timeout at `t_s` (always, for a
+/// message without one, once accepted).
+#[inline]
+fn fresh(st: &MsgState, t_s: f64) -> bool {
+    match (st.last_good_s, st.timeout_s) {
+        (Some(g), Some(to)) => t_s - g < to - TIME_EPS_S,
+        (Some(_), None) => true,
+        _ => false,
+    }
 }
 
 /// Keeps a frame's payload (a classic frame by one 8-byte copy, not a `memcpy` call).
