@@ -63,7 +63,7 @@ fn cfg(scheme: Scheme) -> E2eConfig {
 
 /// The checksum the scheme computes for `frame` (byte 0 is ignored: it is the checksum's).
 fn sum(db: &Database, frame: [u8; 8]) -> u8 {
-    e2e::checksum(&db.messages[0], &frame).unwrap()
+    e2e::checksum(&db.messages[0], &frame).unwrap() as u8
 }
 
 /// Protects an all-zero frame with `counter` (and the nibble signal), as the transmit side does.
@@ -210,7 +210,7 @@ fn the_monitor_checks_each_scheme_and_its_counter_range() {
     // 15 never comes from a profile 1 sender, even with a right CRC.
     let mut f = [0u8; 8];
     f[1] = 15;
-    f[0] = e2e::checksum(&d.messages[0], &f).unwrap();
+    f[0] = e2e::checksum(&d.messages[0], &f).unwrap() as u8;
     assert!(matches!(feed(&mut mon, f), Verdict::Rejected(_)));
     let mut bad = protect(&d, 4, 0);
     bad[0] ^= 1;
@@ -338,4 +338,104 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
         .apply_e2e(&BTreeMap::from([("Q".to_string(), cfg(Scheme::Xor))]))
         .unwrap_err();
     assert_eq!(err.0, "bus.e2e.Q");
+}
+
+/// The wide CRCs: the checksum signal as wide as the CRC, every value within the register, the
+/// covered bytes all of the checksum or none of it, profile 5's 8-bit counter and data ID.
+#[test]
+fn bad_wide_crc_configurations_are_refused_naming_the_key() {
+    let narrow = Database::from_bytes(Path::new("p.dbc"), DBC.as_bytes()).unwrap();
+    let wide = Database::load(Path::new("tests/dbc/e2e_schemes.dbc")).unwrap();
+    let crc16 = |poly| E2eConfig {
+        poly: Some(poly),
+        ..cfg(Scheme::Crc16)
+    };
+    for (db, msg, c, key, why) in [
+        // An 8-bit checksum signal for a 16-bit CRC, and the other way round.
+        (&narrow, "P", crc16(0x1021), "checksum", "16-bit signal"),
+        (&wide, "C16", cfg(Scheme::Crc8SaeJ1850), "checksum", "crc16"),
+        (
+            &wide,
+            "C16",
+            E2eConfig {
+                poly: Some(0x04C1_1DB7),
+                ..cfg(Scheme::Crc32)
+            },
+            "checksum",
+            "32-bit signal",
+        ),
+        (&wide, "C16", crc16(0x1_8005), "poly", "16 bits"),
+        (&wide, "C16", cfg(Scheme::Crc16), "poly", "polynomial"),
+        (&wide, "C16", crc16(0x8004), "poly", "x^0"),
+        (
+            &wide,
+            "C16",
+            E2eConfig {
+                init: Some(0x1_0000),
+                ..crc16(0x1021)
+            },
+            "init",
+            "16 bits",
+        ),
+        (
+            &narrow,
+            "P",
+            E2eConfig {
+                init: Some(0x100),
+                ..cfg(Scheme::Xor)
+            },
+            "init",
+            "8 bits",
+        ),
+        // Bytes 0-6 cover half of C16's checksum in bytes 6-7.
+        (
+            &wide,
+            "C16",
+            E2eConfig {
+                bytes: Some([0, 7]),
+                ..crc16(0x1021)
+            },
+            "bytes",
+            "part of the checksum",
+        ),
+        (&wide, "P5", cfg(Scheme::AutosarP5), "data_id", "data_id"),
+        (
+            &wide,
+            "P5",
+            E2eConfig {
+                data_id: Some(1),
+                poly: Some(0x1021),
+                ..cfg(Scheme::AutosarP5)
+            },
+            "poly",
+            "only",
+        ),
+        (
+            &narrow,
+            "P",
+            E2eConfig {
+                data_id: Some(1),
+                ..cfg(Scheme::AutosarP5)
+            },
+            "counter",
+            "8 bits",
+        ),
+    ] {
+        let mut d = db.clone();
+        let err = d
+            .apply_e2e(&BTreeMap::from([(msg.to_string(), c)]))
+            .unwrap_err();
+        assert_eq!(err.0, format!("bus.e2e.{msg}.{key}"), "{err:?}");
+        assert!(err.1.contains(why), "{err:?}");
+    }
+    // And what is right loads: the shipped test scenario's C16, C32 and P5.
+    let s = bsg_hil::config::Scenario::load(Path::new("tests/dbc/e2e_schemes.toml"), &[]).unwrap();
+    let d = s.load_dbc().unwrap();
+    for (name, scheme) in [
+        ("C16", Scheme::Crc16),
+        ("C32", Scheme::Crc32),
+        ("P5", Scheme::AutosarP5),
+    ] {
+        assert_eq!(d.by_name(name).unwrap().1.e2e.scheme, scheme);
+    }
 }

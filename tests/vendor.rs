@@ -144,3 +144,87 @@ fn a_state_code_the_map_lacks_is_named_as_the_safe_states_cause() {
         c.text
     );
 }
+
+/// The same vendor with a 16-bit CRC in place of its XOR byte (as an AUTOSAR profile-5-style
+/// MCU has) on its command and fast status: the checksum a 16-bit Motorola signal in bytes 6-7,
+/// CRC-16/CCITT-FALSE over the data, then the message's data ID; the DC status (no byte free)
+/// keeps its XOR. The bench runs it without a rejection and starts the
+/// engine; a burst of corrupted status frames is counted as CRC errors and is a safe state for
+/// lost feedback, named so.
+#[test]
+fn a_vendor_with_a_crc16_runs_and_a_corrupt_crc16_is_a_safe_state() {
+    let dir = std::env::temp_dir().join(format!("bsg-hil-crc16-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // The vendor's file in its own encoding (Windows-1252): edited as Latin-1 characters, one
+    // per byte. The counter moves to the free byte 5, the checksum grows to 16 bits.
+    let raw = std::fs::read("dbc/examples/acme_bsg48_mcu.dbc").unwrap();
+    let text: String = raw.iter().map(|&b| b as char).collect(); // Latin-1 round trip
+    let mut out = String::new();
+    for (k, part) in text.split("BO_ ").enumerate() {
+        if k > 0 {
+            out.push_str("BO_ ");
+        }
+        if part.starts_with("2566858223 MCU_Status2") {
+            out.push_str(part);
+            continue;
+        }
+        out.push_str(
+            &part
+                .replace("MCU_AliveCnt : 51|4@0+", "MCU_AliveCnt : 43|4@0+")
+                .replace(
+                    "MCU_Chks : 63|8@0+ (1,0) [0|255]",
+                    "MCU_Chks : 55|16@0+ (1,0) [0|65535]",
+                ),
+        );
+    }
+    assert_eq!(out.matches("55|16@0+").count(), 2, "two checksums widened");
+    let bytes: Vec<u8> = out.chars().map(|c| c as u8).collect();
+    let dbc = dir.join("acme_crc16.dbc");
+    std::fs::write(&dbc, bytes).unwrap();
+    let root = std::env::current_dir().unwrap();
+    let mut toml = format!(
+        "include = \"{}\"\n[bus]\ndbc = [\"{}\", \"{}\"]\n",
+        root.join("config/vendor-inverter.toml").display(),
+        root.join("dbc/bsg_p0.dbc").display(),
+        dbc.display()
+    );
+    for (name, id) in [("MCU_Command", 0x0110), ("MCU_Status1", 0x0111)] {
+        toml.push_str(&format!(
+            "[bus.e2e.{name}]\nscheme = \"crc16\"\ncounter = \"MCU_AliveCnt\"\n\
+             checksum = \"MCU_Chks\"\npoly = 0x1021\ninit = 0xFFFF\ndata_id = {id}\n\
+             data_id_at = \"end\"\n"
+        ));
+    }
+    let file = dir.join("vendor-crc16.toml");
+    std::fs::write(&file, toml).unwrap();
+    let s = Scenario::load(&file, &[]).expect("loads");
+    let db = s.load_dbc().unwrap();
+    let m = db.by_name("MCU_Status1").unwrap().1;
+    assert_eq!(m.e2e.scheme, bsg_hil::dbc::e2e::Scheme::Crc16);
+
+    let r = sim::run(&s, TuningKind::ActiveDamping).unwrap().summary;
+    let bus = r.bus.as_ref().unwrap();
+    assert_eq!(bus.frames_rejected, 0);
+    assert!(r.t_750rpm_s.is_some() && r.idle_held, "{r:?}");
+
+    let text = "[[fault]]\nkind = \"bad_crc\"\nmessage = \"MCU_Status1\"\n\
+                direction = \"b_to_a\"\nat_s = 0.3\nduration_s = 0.1\n";
+    let sc = bsg_hil::faults::FaultScenario::parse(Path::new("crc.toml"), text, &db).unwrap();
+    let (r, _) = sim::run_with_faults(&s, TuningKind::ActiveDamping, Some(&sc)).unwrap();
+    let e = &r.summary.bus.as_ref().unwrap().ecu;
+    let crc_errors: u64 =
+        e.rx.iter()
+            .filter(|m| m.message == "MCU_Status1")
+            .map(|m| m.counts.crc_error)
+            .sum();
+    // 0.1 s of a 10 ms message: 10 frames, give or take the burst's edges.
+    assert!((9..=11).contains(&crc_errors), "{crc_errors}");
+    assert_eq!(e.safe_reason.map(|x| x.name()), Some("feedback-lost"));
+    let c = e.safe_cause.as_ref().unwrap();
+    assert_eq!(
+        (c.message.as_str(), c.last_frame_rejected.as_deref()),
+        ("MCU_Status1", Some("crc_error")),
+        "{c:?}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

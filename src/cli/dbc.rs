@@ -212,6 +212,10 @@ fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
                     format!("{} {:#06x}", m.e2e.scheme.name(), m.e2e.data_id)
                 }
                 e2e::Scheme::Crc8 => format!("crc8 poly {:#04x}", m.e2e.crc8.poly),
+                e2e::Scheme::Crc16 | e2e::Scheme::Crc32 => {
+                    format!("{} poly {:#x}", m.e2e.scheme.name(), m.e2e.crc.poly)
+                }
+                e2e::Scheme::AutosarP5 => format!("autosar-p5 {:#06x}", m.e2e.data_id),
                 sch => sch.name().to_string(),
             },
             m.transmitter.as_deref().unwrap_or("-")
@@ -631,7 +635,7 @@ pub fn bench(dbc: &Path, frames: u64) -> anyhow::Result<()> {
             freshness_bits: 8,
             mac_start: 40,
             mac_bits: 24,
-            zero_byte: None,
+            zero_bytes: None,
             window: 16,
         },
     );

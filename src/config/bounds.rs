@@ -371,9 +371,25 @@ pub const BOUNDS: &[Bound] = &[
         1000.0,
         "frames to synchronise",
     ),
-    b("bus.e2e.*.init", 0.0, 255.0, "a byte"),
-    b("bus.e2e.*.poly", 1.0, 255.0, "a CRC-8 polynomial (a byte)"),
-    b("bus.e2e.*.xor_out", 0.0, 255.0, "a byte"),
+    // The scheme's width (a byte; 16 bits for crc16, 32 for crc32) is checked with the scheme.
+    b(
+        "bus.e2e.*.init",
+        0.0,
+        4_294_967_295.0,
+        "a register value of 32 bits at most",
+    ),
+    b(
+        "bus.e2e.*.poly",
+        1.0,
+        4_294_967_295.0,
+        "a CRC polynomial of 32 bits at most",
+    ),
+    b(
+        "bus.e2e.*.xor_out",
+        0.0,
+        4_294_967_295.0,
+        "a register value of 32 bits at most",
+    ),
     b(
         "bus.e2e.*.bytes[*]",
         0.0,

@@ -11,10 +11,13 @@
 //! | `autosar-p2` | AUTOSAR E2E profile 2: CRC-8/AUTOSAR over the covered bytes, then `data_id_list[counter]` | 0..15 |
 //! | `sum` | `init` + the data ID's bytes + the covered bytes, modulo 256 ([`ByteSum`]); negated (two's complement) if `negate`; XOR `xor_out` | modulo 2^width |
 //! | `crc8` | any CRC-8 of the Rocksoft model ([`Crc8Model`]: `poly`, `init`, `xor_out`, `reflect`, as the reveng catalogue gives them) over the data ID's bytes (none, low-high, high-low, low; before or after the data) and the covered bytes | modulo 2^width |
+//! | `crc16`, `crc32` | any CRC-16 or CRC-32 of the Rocksoft model ([`CrcModel`]), same parameters and layout as `crc8` | modulo 2^width |
+//! | `autosar-p5` | AUTOSAR E2E profile 5: CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR) over the covered bytes, then the data ID (low byte, high byte) | 0..255 (8 bits) |
 //!
 //! The covered bytes are every byte of the frame but the checksum's, or the configured range.
-//! The checksum is a plain unsigned byte-aligned 8-bit signal; the counter a plain unsigned signal
-//! of 1 to 8 bits. A message's scheme comes from the DBC's attributes (`E2EDataID` with
+//! The checksum is a plain unsigned byte-aligned signal of the scheme's width (8 bits; 16 for
+//! `crc16` and `autosar-p5`; 32 for `crc32`), written in its own byte order (profile 5's CRC is
+//! an Intel signal: low byte first); the counter a plain unsigned signal of 1 to 8 bits. A message's scheme comes from the DBC's attributes (`E2EDataID` with
 //! `E2ESignalType` = `Counter`/`CRC`: `crc8-sae-j1850`) unless the scenario configures one
 //! (`[bus.e2e.<Message>]`, [`E2eConfig`]).
 //!
@@ -96,6 +99,12 @@ pub enum Scheme {
     Crc8,
     /// An 8-bit sum of the bytes ([`ByteSum`]).
     Sum,
+    /// A CRC-16 of the Rocksoft model by its parameters ([`CrcModel`]).
+    Crc16,
+    /// A CRC-32 of the Rocksoft model by its parameters ([`CrcModel`]).
+    Crc32,
+    /// AUTOSAR E2E profile 5 (CRC-16/CCITT-FALSE, data ID after the data, 8-bit counter).
+    AutosarP5,
 }
 
 impl Scheme {
@@ -111,6 +120,18 @@ impl Scheme {
             Scheme::AutosarP2 => "autosar-p2",
             Scheme::Crc8 => "crc8",
             Scheme::Sum => "sum",
+            Scheme::Crc16 => "crc16",
+            Scheme::Crc32 => "crc32",
+            Scheme::AutosarP5 => "autosar-p5",
+        }
+    }
+    /// The width of its checksum signal, bits (0 without a checksum).
+    pub fn checksum_bits(self) -> u32 {
+        match self {
+            Scheme::None | Scheme::Counter => 0,
+            Scheme::Crc16 | Scheme::AutosarP5 => 16,
+            Scheme::Crc32 => 32,
+            _ => 8,
         }
     }
     /// Whether it has a checksum.
@@ -249,6 +270,102 @@ impl Crc8Model {
     }
 }
 
+/// A CRC of 8, 16 or 32 bits by the parameters of the Rocksoft model (schemes `crc16`,
+/// `crc32`, and profile 5's CRC-16/CCITT-FALSE): as [`Crc8Model`], the register `width` bits
+/// wide, each byte fed into its top 8 bits (MSB first), reflected first when `reflect` (refin),
+/// the register reflected at the end when `reflect` (refout; the two are equal for every CRC-16
+/// and CRC-32 of the reveng catalogue), then XORed with `xor_out`. E.g. CRC-16/CCITT-FALSE
+/// (AUTOSAR's `Crc_CalculateCRC16`) is (16, 0x1021, 0xFFFF, 0, false), CRC-16/ARC (16, 0x8005,
+/// 0, 0, true), CRC-32/AUTOSAR (32, 0xF4ACFB13, 0xFFFFFFFF, 0xFFFFFFFF, true). Bitwise: a
+/// vendor's message or two at their cycle, not the bench's hot path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct CrcModel {
+    /// Register width: 8, 16 or 32.
+    pub width: u8,
+    /// The generator polynomial without its x^width term (MSB first, as the catalogue writes
+    /// it).
+    pub poly: u32,
+    /// The register's start value.
+    pub init: u32,
+    /// XORed into the result.
+    pub xor_out: u32,
+    /// Input bytes and result reflected.
+    pub reflect: bool,
+    /// The data ID's bytes fed, in order.
+    pub data_id_bytes: DataIdBytes,
+    /// Before or after the data.
+    pub data_id_at: DataIdAt,
+}
+
+impl CrcModel {
+    /// AUTOSAR E2E profile 5's CRC-16/CCITT-FALSE, the data ID (low byte, high byte) after
+    /// the data.
+    pub const AUTOSAR_P5: CrcModel = CrcModel {
+        width: 16,
+        poly: 0x1021,
+        init: 0xFFFF,
+        xor_out: 0,
+        reflect: false,
+        data_id_bytes: DataIdBytes::LowHigh,
+        data_id_at: DataIdAt::End,
+    };
+
+    /// The register's mask.
+    #[inline]
+    fn mask(&self) -> u32 {
+        u32::MAX >> (32 - u32::from(self.width.clamp(8, 32)))
+    }
+
+    /// Bytes into the register (bitwise, MSB first; each byte reflected first when
+    /// `reflect`).
+    fn feed(&self, mut reg: u32, bytes: &[u8]) -> u32 {
+        let w = u32::from(self.width.clamp(8, 32));
+        let (top, mask) = (1u32 << (w - 1), self.mask());
+        for &b in bytes {
+            let b = if self.reflect { b.reverse_bits() } else { b };
+            reg ^= u32::from(b) << (w - 8);
+            for _ in 0..8 {
+                reg = if reg & top != 0 {
+                    (reg << 1) ^ self.poly
+                } else {
+                    reg << 1
+                } & mask;
+            }
+        }
+        reg
+    }
+
+    /// The register's final value as the checksum: reflected when `reflect`, then XORed.
+    fn finish(&self, reg: u32) -> u32 {
+        let w = u32::from(self.width.clamp(8, 32));
+        (if self.reflect {
+            reg.reverse_bits() >> (32 - w)
+        } else {
+            reg
+        }) ^ self.xor_out
+    }
+
+    /// The CRC of a byte string alone (no data ID): the catalogue's `check` over
+    /// `b"123456789"`.
+    pub fn crc(&self, bytes: &[u8]) -> u32 {
+        self.finish(self.feed(self.init, bytes))
+    }
+
+    /// The CRC over the data ID's bytes (where the model puts them) and `a` then `b`.
+    fn over(&self, data_id: u16, a: &[u8], b: &[u8]) -> u32 {
+        let (id, k) = self.data_id_bytes.of(data_id);
+        let mut r = self.init;
+        if self.data_id_at == DataIdAt::Start {
+            r = self.feed(r, &id[..k]);
+        }
+        r = self.feed(self.feed(r, a), b);
+        if self.data_id_at == DataIdAt::End {
+            r = self.feed(r, &id[..k]);
+        }
+        self.finish(r)
+    }
+}
+
 /// An 8-bit sum checksum (scheme `sum`): `init` plus the data ID's bytes plus the covered
 /// bytes, modulo 256; then its two's complement if `negate` (the byte that makes the sum of all
 /// zero); then XOR `xor_out` (0xFF: the one's complement). E.g. Toyota's: the CAN ID's two bytes
@@ -300,6 +417,8 @@ pub struct E2eSpec {
     pub crc8: Crc8Model,
     /// Scheme `sum`'s parameters.
     pub sum: ByteSum,
+    /// Schemes `crc16`, `crc32` and `autosar-p5`: the CRC's parameters.
+    pub crc: CrcModel,
 }
 
 impl Default for E2eSpec {
@@ -315,6 +434,7 @@ impl Default for E2eSpec {
             counter_bits: 4,
             crc8: Crc8Model::default(),
             sum: ByteSum::default(),
+            crc: CrcModel::default(),
         }
     }
 }
@@ -341,26 +461,27 @@ pub struct E2eConfig {
     /// Profile 2's data ID list: 16 bytes, one per counter value.
     #[serde(default)]
     pub data_id_list: Option<Vec<u8>>,
-    /// XOR: start value; `crc8`: the register's start value; `sum`: added first (default 0).
+    /// XOR: start value; `crc8`, `crc16`, `crc32`: the register's start value; `sum`: added
+    /// first (default 0). A byte but for `crc16` (16 bits) and `crc32`.
     #[serde(default)]
-    pub init: Option<u8>,
-    /// `crc8`: the generator polynomial without its x^8 term (required).
+    pub init: Option<u32>,
+    /// `crc8`, `crc16`, `crc32`: the generator polynomial without its x^width term (required).
     #[serde(default)]
-    pub poly: Option<u8>,
-    /// `crc8`, `sum`: XORed into the result (default 0).
+    pub poly: Option<u32>,
+    /// `crc8`, `crc16`, `crc32`, `sum`: XORed into the result (default 0).
     #[serde(default)]
-    pub xor_out: Option<u8>,
+    pub xor_out: Option<u32>,
     /// `sum`: the two's complement of the sum (default false).
     #[serde(default)]
     pub negate: Option<bool>,
-    /// `crc8`: input bytes and result reflected (default false).
+    /// `crc8`, `crc16`, `crc32`: input bytes and result reflected (default false).
     #[serde(default)]
     pub reflect: Option<bool>,
-    /// `crc8`, `sum`: the data ID's bytes fed (default `low-high` with a `data_id`, `none`
-    /// without).
+    /// `crc8`, `crc16`, `crc32`, `sum`: the data ID's bytes fed (default `low-high` with a
+    /// `data_id`, `none` without).
     #[serde(default)]
     pub data_id_bytes: Option<DataIdBytes>,
-    /// `crc8`: the data ID before or after the data (default `start`).
+    /// `crc8`, `crc16`, `crc32`: the data ID before or after the data (default `start`).
     #[serde(default)]
     pub data_id_at: Option<DataIdAt>,
     /// Covered bytes `[from, to)` (default: every byte but the checksum's).
@@ -371,9 +492,19 @@ pub struct E2eConfig {
     pub max_delta: Option<u8>,
 }
 
-/// Byte index of a message's checksum signal (byte-aligned by validation).
+/// Byte index of a message's checksum signal (byte-aligned by validation): its first byte (the
+/// most significant of a Motorola one, the least of an Intel one).
 pub fn crc_byte(m: &MessageDef) -> Option<usize> {
     m.crc.map(|i| (m.signals[i].start_bit / 8) as usize)
+}
+
+/// The bytes of a message's checksum signal, `first..first + n` (one for the 8-bit schemes).
+pub fn crc_bytes(m: &MessageDef) -> Option<std::ops::Range<usize>> {
+    m.crc.map(|i| {
+        let s = &m.signals[i];
+        let first = (s.start_bit / 8) as usize;
+        first..first + (s.size as usize).div_ceil(8)
+    })
 }
 
 /// The counter's modulus: 2^width, 15 for profile 1 (0..14).
@@ -392,23 +523,27 @@ pub fn counter_delta(last: u8, now: u8, modulus: u16) -> u8 {
 }
 
 /// The checksum a frame must carry (None without a checksum). `payload` is the frame's bytes.
-pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
+pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u32> {
     let e = &m.e2e;
     if !e.scheme.has_checksum() {
         return None;
     }
-    let cb = crc_byte(m)?;
+    let cbs = crc_bytes(m)?;
     let n = m.size.min(payload.len());
     let (from, to) = e.covered.unwrap_or((0, n));
     let (from, to) = (from.min(n), to.min(n));
-    // The covered bytes without the checksum byte, in two slices.
-    let (a, b) = if (from..to).contains(&cb) {
-        (&payload[from..cb], &payload[cb + 1..to])
+    // The covered bytes without the checksum's, in two slices (validation keeps the checksum
+    // wholly inside the covered range or wholly outside it).
+    let (a, b) = if (from..to).contains(&cbs.start) {
+        let end = cbs.end.min(to);
+        (&payload[from..cbs.start], &payload[end..to])
     } else {
         (&payload[from..to], &payload[to..to])
     };
     let id = e.data_id.to_le_bytes();
     Some(match e.scheme {
+        Scheme::Crc16 | Scheme::Crc32 => return Some(e.crc.over(e.data_id, a, b)),
+        Scheme::AutosarP5 => return Some(CrcModel::AUTOSAR_P5.over(e.data_id, a, b)),
         Scheme::Xor => a.iter().chain(b).fold(e.xor_init, |x, &y| x ^ y),
         Scheme::Crc8SaeJ1850 => {
             let c = run(&J1850, 0xFF, &id);
@@ -456,14 +591,40 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u8> {
             e.sum.of(&id[..k], a, b)
         }
         Scheme::None | Scheme::Counter => return None,
+    } as u32)
+}
+
+/// Writes checksum `c` into message `m`'s checksum signal of `payload` (in its byte order).
+#[inline]
+pub fn write_checksum(m: &MessageDef, payload: &mut [u8], c: u32) {
+    if let Some(ci) = m.crc {
+        let s = &m.signals[ci];
+        if s.size == 8 {
+            payload[(s.start_bit / 8) as usize] = c as u8;
+        } else {
+            super::codec::insert_raw(s, u64::from(c), payload, m.size);
+        }
+    }
+}
+
+/// The checksum a frame of `m` carries (its checksum signal's raw value).
+#[inline]
+pub fn carried_checksum(m: &MessageDef, payload: &[u8]) -> Option<u32> {
+    m.crc.map(|ci| {
+        let s = &m.signals[ci];
+        if s.size == 8 {
+            u32::from(payload[(s.start_bit / 8) as usize])
+        } else {
+            super::codec::extract_raw(s, payload, m.size) as u32
+        }
     })
 }
 
 /// Fills the counter (taken modulo the scheme's) and the checksum of an encoded frame in place.
 pub fn protect(m: &MessageDef, payload: &mut [u8], counter: u8) {
     write_counter(m, payload, counter);
-    if let (Some(cb), Some(c)) = (crc_byte(m), checksum(m, payload)) {
-        payload[cb] = c;
+    if let Some(c) = checksum(m, payload) {
+        write_checksum(m, payload, c);
     }
 }
 
@@ -480,8 +641,8 @@ pub fn crc_ok(m: &MessageDef, payload: &[u8]) -> bool {
     if payload.len() < m.size {
         return !m.e2e.scheme.has_checksum();
     }
-    match (checksum(m, payload), crc_byte(m)) {
-        (Some(c), Some(cb)) => c == payload[cb],
+    match (checksum(m, payload), carried_checksum(m, payload)) {
+        (Some(c), Some(carried)) => c == carried,
         _ => true,
     }
 }
@@ -631,20 +792,147 @@ mod tests {
                 let data = &payload[1..];
                 m.e2e.crc8.data_id_at = DataIdAt::End;
                 let end = m.e2e.crc8.crc(&[data, &[lo, hi]].concat());
-                assert_eq!(checksum(&m, &payload), Some(end));
+                assert_eq!(checksum(&m, &payload), Some(u32::from(end)));
                 m.e2e.crc8.data_id_bytes = DataIdBytes::HighLow;
                 m.e2e.crc8.data_id_at = DataIdAt::Start;
                 let swapped = m.e2e.crc8.crc(&[&[hi, lo], data].concat());
-                assert_eq!(checksum(&m, &payload), Some(swapped));
+                assert_eq!(checksum(&m, &payload), Some(u32::from(swapped)));
                 m.e2e.crc8.data_id_bytes = DataIdBytes::Low;
                 assert_eq!(
                     checksum(&m, &payload),
-                    Some(m.e2e.crc8.crc(&[&[lo], data].concat()))
+                    Some(u32::from(m.e2e.crc8.crc(&[&[lo], data].concat())))
                 );
                 m.e2e.crc8.data_id_bytes = DataIdBytes::None;
-                assert_eq!(checksum(&m, &payload), Some(m.e2e.crc8.crc(data)));
+                assert_eq!(
+                    checksum(&m, &payload),
+                    Some(u32::from(m.e2e.crc8.crc(data)))
+                );
             }
         }
+    }
+
+    fn wide(width: u8, poly: u32, init: u32, xor_out: u32, reflect: bool) -> CrcModel {
+        CrcModel {
+            width,
+            poly,
+            init,
+            xor_out,
+            reflect,
+            ..CrcModel::default()
+        }
+    }
+
+    #[test]
+    fn crc16_and_crc32_models_give_the_catalogue_check_values() {
+        // The reveng CRC catalogue: check over "123456789".
+        for (name, width, poly, init, xor_out, reflect, check) in [
+            ("16/ARC", 16, 0x8005, 0, 0, true, 0xBB3D),
+            (
+                "16/IBM-3740 (CCITT-FALSE)",
+                16,
+                0x1021,
+                0xFFFF,
+                0,
+                false,
+                0x29B1,
+            ),
+            ("16/XMODEM", 16, 0x1021, 0, 0, false, 0x31C3),
+            ("16/KERMIT", 16, 0x1021, 0, 0, true, 0x2189),
+            ("16/MODBUS", 16, 0x8005, 0xFFFF, 0, true, 0x4B37),
+            (
+                "16/IBM-SDLC (X-25)",
+                16,
+                0x1021,
+                0xFFFF,
+                0xFFFF,
+                true,
+                0x906E,
+            ),
+            ("16/GENIBUS", 16, 0x1021, 0xFFFF, 0xFFFF, false, 0xD64E),
+            ("16/USB", 16, 0x8005, 0xFFFF, 0xFFFF, true, 0xB4C8),
+            ("16/UMTS", 16, 0x8005, 0, 0, false, 0xFEE8),
+            ("16/DNP", 16, 0x3D65, 0, 0xFFFF, true, 0xEA82),
+            ("16/PROFIBUS", 16, 0x1DCF, 0xFFFF, 0xFFFF, false, 0xA819),
+            ("32/ISO-HDLC", 32, 0x04C1_1DB7, !0, !0, true, 0xCBF4_3926),
+            ("32/BZIP2", 32, 0x04C1_1DB7, !0, !0, false, 0xFC89_1918),
+            ("32/ISCSI", 32, 0x1EDC_6F41, !0, !0, true, 0xE306_9283),
+            ("32/AUTOSAR", 32, 0xF4AC_FB13, !0, !0, true, 0x1697_D06A),
+            ("32/MPEG-2", 32, 0x04C1_1DB7, !0, 0, false, 0x0376_E6E7),
+            ("32/CKSUM", 32, 0x04C1_1DB7, 0, !0, false, 0x765E_7680),
+            ("32/XFER", 32, 0xAF, 0, 0, false, 0xBD0B_E338),
+        ] {
+            let m = wide(width, poly, init, xor_out, reflect);
+            assert_eq!(m.crc(b"123456789"), check, "CRC-{name}");
+        }
+        // Width 8 is the CRC-8 of the same parameters.
+        for (poly, init, xor_out, reflect) in [(0x1D, 0xFF, 0xFF, false), (0x07, 0xFF, 0, true)] {
+            let w = wide(8, poly, init, xor_out, reflect).crc(b"123456789");
+            let m8 = model(poly as u8, init as u8, xor_out as u8, reflect);
+            assert_eq!(w, u32::from(m8.crc(b"123456789")));
+        }
+    }
+
+    #[test]
+    fn autosar_crc16_and_crc32_published_check_values() {
+        // AUTOSAR SWS CRC Library: Crc_CalculateCRC16 (CCITT-FALSE, profile 5's) and
+        // Crc_CalculateCRC32P4 (CRC-32/AUTOSAR), the specification's seven test vectors.
+        let p5 = CrcModel {
+            data_id_bytes: DataIdBytes::None,
+            ..CrcModel::AUTOSAR_P5
+        };
+        let p4 = wide(32, 0xF4AC_FB13, !0, !0, true);
+        for (data, crc16, crc32p4) in [
+            (&[0x00, 0x00, 0x00, 0x00][..], 0x84C0, 0x6FB3_2240),
+            (&[0xF2, 0x01, 0x83][..], 0xD374, 0x4F72_1A25),
+            (&[0x0F, 0xAA, 0x00, 0x55][..], 0x2023, 0x2066_2DF8),
+            (&[0x00, 0xFF, 0x55, 0x11][..], 0xB8F9, 0x9BD7_996E),
+            (
+                &[0x33, 0x22, 0x55, 0xAA, 0xBB, 0xCC, 0xDD, 0xEE, 0xFF][..],
+                0xF53F,
+                0xA65A_343D,
+            ),
+            (&[0x92, 0x6B, 0x55][..], 0x0745, 0xEE68_8A78),
+            (&[0xFF, 0xFF, 0xFF, 0xFF][..], 0x1D0F, 0xFFFF_FFFF),
+        ] {
+            assert_eq!(p5.crc(data), crc16, "{data:02X?}");
+            assert_eq!(p4.crc(data), crc32p4, "{data:02X?}");
+        }
+    }
+
+    /// Profile 5 as its specification lays it out: the CRC (16 bits, low byte first) at the
+    /// offset, over the bytes before it, the bytes after it, then the data ID's low and high
+    /// byte; CRC-16/CCITT-FALSE starting at 0xFFFF, each part continuing the last.
+    #[test]
+    fn profile_5_is_the_crc16_of_the_data_then_the_data_id() {
+        let db =
+            crate::dbc::Database::load(std::path::Path::new("tests/dbc/e2e_schemes.dbc")).unwrap();
+        let mut m = db.messages.iter().find(|m| m.name == "P5").unwrap().clone();
+        m.crc = m.signal_index("Crc");
+        m.counter = m.signal_index("Cnt");
+        m.e2e = E2eSpec {
+            scheme: Scheme::AutosarP5,
+            data_id: 0x1234,
+            counter_bits: 8,
+            ..E2eSpec::default()
+        };
+        let mut payload = [0x00, 0x00, 0x2A, 0x10, 0x20, 0x30, 0x40, 0x50];
+        protect(&m, &mut payload, 0x2A);
+        let bare = CrcModel {
+            data_id_bytes: DataIdBytes::None,
+            ..CrcModel::AUTOSAR_P5
+        };
+        let want = bare.crc(&[0x2A, 0x10, 0x20, 0x30, 0x40, 0x50, 0x34, 0x12]);
+        assert_eq!(u16::from_le_bytes([payload[0], payload[1]]), want as u16);
+        assert_eq!(payload[2], 0x2A, "the counter");
+        assert!(crc_ok(&m, &payload));
+        for bit in 0..64 {
+            let mut bad = payload;
+            bad[bit / 8] ^= 1 << (bit % 8);
+            assert!(!crc_ok(&m, &bad), "bit {bit} flipped");
+        }
+        // Another data ID: another CRC.
+        m.e2e.data_id = 0x1235;
+        assert!(!crc_ok(&m, &payload));
     }
 
     #[test]

@@ -172,7 +172,9 @@ impl Layout {
             }
             _ => None,
         };
-        let crc = plan.zip(e2e::crc_byte(m)).and_then(
+        // An 8-bit checksum signal only (the wide CRCs take the general function).
+        let byte8 = e2e::crc_byte(m).filter(|_| m.crc.is_some_and(|i| m.signals[i].size == 8));
+        let crc = plan.zip(byte8).and_then(
             |((table, start, (head, head_n), (tail, tail_n), xor_out), byte)| {
                 let n = m.size;
                 let (from, to) = m.e2e.covered.unwrap_or((0, n));
@@ -263,7 +265,7 @@ impl Layout {
 
     /// [`e2e::checksum`] of message `m` (this layout's).
     #[inline]
-    pub fn checksum(&self, m: &MessageDef, payload: &[u8]) -> Option<u8> {
+    pub fn checksum(&self, m: &MessageDef, payload: &[u8]) -> Option<u32> {
         match &self.crc {
             Some(c) if payload.len() >= self.size => {
                 let mut r = c.after_id;
@@ -272,7 +274,9 @@ impl Layout {
                         r = c.table[(r ^ b) as usize];
                     }
                 }
-                Some(e2e::run(&c.table, r, &c.tail[..c.tail_n]) ^ c.xor_out)
+                Some(u32::from(
+                    e2e::run(&c.table, r, &c.tail[..c.tail_n]) ^ c.xor_out,
+                ))
             }
             _ => e2e::checksum(m, payload),
         }
@@ -286,7 +290,7 @@ impl Layout {
         };
         e2e::write_counter(m, payload, counter);
         if let Some(sum) = self.checksum(m, payload) {
-            payload[byte] = sum;
+            payload[byte] = sum as u8;
         }
     }
 
@@ -295,7 +299,7 @@ impl Layout {
     pub fn crc_ok(&self, m: &MessageDef, payload: &[u8]) -> bool {
         match &self.crc {
             Some(c) if payload.len() >= self.size => {
-                self.checksum(m, payload) == Some(payload[c.byte])
+                self.checksum(m, payload) == Some(u32::from(payload[c.byte]))
             }
             _ => e2e::crc_ok(m, payload),
         }
@@ -413,8 +417,8 @@ mod tests {
                 let mut data = [0u8; 64];
                 data.iter_mut().for_each(|b| *b = rng.next() as u8);
                 if rng.unit() < 0.5 {
-                    if let (Some(cb), Some(c)) = (e2e::crc_byte(&m), e2e::checksum(&m, &data)) {
-                        data[cb] = c;
+                    if let Some(c) = e2e::checksum(&m, &data) {
+                        e2e::write_checksum(&m, &mut data, c);
                     }
                 }
                 let frame = &data[..m.size];

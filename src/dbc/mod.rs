@@ -773,9 +773,17 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             })?;
         }
         if let Some(i) = crc {
-            checksum_shape(&signals[i]).map_err(|why| {
+            checksum_shape(&signals[i], 8).map_err(|why| {
                 let s = &signals[i];
-                invalid(s.line, format!("signal {}.{}: {why}", m.name, s.name))
+                invalid(
+                    s.line,
+                    format!(
+                        "signal {}.{}: {why}: the E2E attributes mean CRC-8 SAE J1850 (a 16- or \
+                         32-bit CRC is configured in [bus.e2e.{}] of the scenario, scheme \
+                         `crc16`, `crc32` or `autosar-p5`, without these attributes)",
+                        m.name, s.name, m.name
+                    ),
+                )
             })?;
         }
         if (counter.is_some() || crc.is_some() || e2e_data_id.is_some())
@@ -902,14 +910,21 @@ fn counter_shape(s: &SignalDef) -> Result<(), String> {
     Ok(())
 }
 
-/// An E2E checksum: a plain unsigned byte-aligned 8-bit signal.
-fn checksum_shape(s: &SignalDef) -> Result<(), String> {
-    if s.size != 8
+/// An E2E checksum: a plain unsigned byte-aligned signal of `bits` (8, 16 or 32).
+fn checksum_shape(s: &SignalDef, bits: u32) -> Result<(), String> {
+    if s.size != bits
         || s.kind != ValueKind::Unsigned
         || s.start_bit % 8 != if s.little_endian { 0 } else { 7 }
         || s.mux != Mux::Plain
     {
-        return Err("an E2E checksum is a plain unsigned byte-aligned 8-bit signal".into());
+        return Err(format!(
+            "an E2E checksum is a plain unsigned byte-aligned {bits}-bit signal{}",
+            if s.size != bits {
+                format!(" ({} has {} bits)", s.name, s.size)
+            } else {
+                String::new()
+            }
+        ));
     }
     Ok(())
 }
@@ -988,7 +1003,7 @@ impl Database {
                 freshness_bits: fb,
                 mac_start: ms,
                 mac_bits: mb,
-                zero_byte: e2e::crc_byte(m),
+                zero_bytes: e2e::crc_bytes(m).map(|r| (r.start, r.len())),
                 window: u64::from(c.window_ms),
             };
             layout.check(m.size).map_err(|why| {
@@ -1066,7 +1081,7 @@ impl Database {
             let crc = find(&c.checksum, "checksum")?;
             let need_counter = matches!(
                 c.scheme,
-                Scheme::Counter | Scheme::AutosarP1 | Scheme::AutosarP2
+                Scheme::Counter | Scheme::AutosarP1 | Scheme::AutosarP2 | Scheme::AutosarP5
             );
             if need_counter && counter.is_none() {
                 return Err((
@@ -1102,9 +1117,29 @@ impl Database {
                         "profile 2's counter is 4 bits (0..15, one data_id_list entry each)".into(),
                     ));
                 }
+                if c.scheme == Scheme::AutosarP5 && m.signals[i].size != 8 {
+                    return Err((key("counter"), "profile 5's counter is 8 bits".into()));
+                }
             }
             if let Some(i) = crc {
-                checksum_shape(&m.signals[i]).map_err(|w| (key("checksum"), w))?;
+                let bits = c.scheme.checksum_bits();
+                checksum_shape(&m.signals[i], bits).map_err(|w| {
+                    let hint = match bits {
+                        8 => " (a 16- or 32-bit CRC is scheme `crc16`, `crc32` or `autosar-p5`)",
+                        _ => "",
+                    };
+                    (
+                        key("checksum"),
+                        format!("scheme `{}`: {w}{hint}", c.scheme.name()),
+                    )
+                })?;
+                let s = &m.signals[i];
+                if (s.start_bit / 8) as usize + (s.size as usize) / 8 > m.size {
+                    return Err((
+                        key("checksum"),
+                        format!("{} runs past the end of the {}-byte frame", s.name, m.size),
+                    ));
+                }
             }
             if counter.is_some() && counter == crc {
                 return Err((
@@ -1112,11 +1147,14 @@ impl Database {
                     "the counter and the checksum are one signal".into(),
                 ));
             }
-            let needs_id = matches!(c.scheme, Scheme::AutosarP1);
+            let needs_id = matches!(c.scheme, Scheme::AutosarP1 | Scheme::AutosarP5);
             if needs_id && c.data_id.is_none() {
-                return Err((key("data_id"), "profile 1 needs a data_id".into()));
+                return Err((
+                    key("data_id"),
+                    format!("scheme `{}` needs a data_id", c.scheme.name()),
+                ));
             }
-            let (crc8, sum) = checksum_models(c).map_err(|(k, w)| (key(k), w))?;
+            let (crc8, sum, wide) = checksum_models(c).map_err(|(k, w)| (key(k), w))?;
             let mut list = [0u8; 16];
             match (&c.data_id_list, c.scheme) {
                 (Some(l), Scheme::AutosarP2) if l.len() == 16 => list.copy_from_slice(l),
@@ -1138,6 +1176,23 @@ impl Database {
                             m.size
                         ),
                     ));
+                }
+                // A wide checksum half inside the covered bytes would cover part of itself.
+                if let Some(i) = crc {
+                    let s = &m.signals[i];
+                    let (c0, c1) = (
+                        (s.start_bit / 8) as usize,
+                        (s.start_bit / 8 + s.size / 8) as usize,
+                    );
+                    if c0 < b && a < c1 && !(a <= c0 && c1 <= b) {
+                        return Err((
+                            key("bytes"),
+                            format!(
+                                "[{a}, {b}) covers part of the checksum {} (bytes {c0}..{c1}): all of it or none",
+                                s.name
+                            ),
+                        ));
+                    }
                 }
             }
             if let Some(d) = c.max_delta {
@@ -1164,42 +1219,48 @@ impl Database {
                 data_id: c.data_id.unwrap_or(0),
                 data_id_mode: c.data_id_mode.unwrap_or_default(),
                 data_id_list: list,
-                xor_init: c.init.unwrap_or(0),
+                xor_init: c.init.unwrap_or(0) as u8,
                 covered: c.bytes.map(|[a, b]| (a, b)),
                 max_delta: c.max_delta,
                 counter_bits: counter.map_or(4, |i| m.signals[i].size as u8),
                 crc8,
                 sum,
+                crc: wide,
             };
         }
         Ok(())
     }
 }
 
-/// Scheme `crc8`'s and `sum`'s parameters from a `[bus.e2e.<Message>]` table; a key of any
-/// scheme given with one that does not use it (it would be ignored silently) is an error (key, reason), as is a `crc8` without a
-/// polynomial or with one lacking its x^0 term (an even value: no published CRC has one, and it
-/// would leave the last bit unchecked).
+/// The parameters of schemes `crc8`, `crc16`, `crc32` and `sum` from a `[bus.e2e.<Message>]`
+/// table; a key of any scheme given with one that does not use it (it would be ignored
+/// silently) is an error (key, reason), as is a CRC without a polynomial, with one lacking its
+/// x^0 term (an even value: no published CRC has one, and it would leave the last bit
+/// unchecked), or a value wider than the scheme's register.
 fn checksum_models(
     c: &e2e::E2eConfig,
-) -> Result<(e2e::Crc8Model, e2e::ByteSum), (&'static str, String)> {
+) -> Result<(e2e::Crc8Model, e2e::ByteSum, e2e::CrcModel), (&'static str, String)> {
     use e2e::{DataIdBytes, Scheme};
     let (crc8, sum) = (c.scheme == Scheme::Crc8, c.scheme == Scheme::Sum);
+    let wide = matches!(c.scheme, Scheme::Crc16 | Scheme::Crc32);
+    let model = crc8 || wide;
     let named_crc = matches!(c.scheme, Scheme::Crc8SaeJ1850 | Scheme::Crc8Autosar);
     let p1 = c.scheme == Scheme::AutosarP1;
+    let p5 = c.scheme == Scheme::AutosarP5;
     for (k, given, takes, who) in [
         (
             "init",
             c.init.is_some(),
-            crc8 || sum || c.scheme == Scheme::Xor,
-            "`xor`, `crc8` and `sum` (the named CRCs and profiles start where their standard \
-             says; another start value is scheme `crc8` with its `poly`)",
+            model || sum || c.scheme == Scheme::Xor,
+            "`xor`, `crc8`, `crc16`, `crc32` and `sum` (the named CRCs and profiles start where \
+             their standard says; another start value is scheme `crc8`, `crc16` or `crc32` \
+             with its `poly`)",
         ),
         (
             "data_id",
             c.data_id.is_some(),
-            crc8 || sum || named_crc || p1,
-            "the CRC schemes, profile 1 and `sum` (profile 2 takes a `data_id_list`)",
+            model || sum || named_crc || p1 || p5,
+            "the CRC schemes, profiles 1 and 5 and `sum` (profile 2 takes a `data_id_list`)",
         ),
         ("data_id_mode", c.data_id_mode.is_some(), p1, "`autosar-p1`"),
         (
@@ -1208,25 +1269,35 @@ fn checksum_models(
             c.scheme == Scheme::AutosarP2,
             "`autosar-p2`",
         ),
-        ("poly", c.poly.is_some(), crc8, "`crc8`"),
-        ("reflect", c.reflect.is_some(), crc8, "`crc8`"),
+        (
+            "poly",
+            c.poly.is_some(),
+            model,
+            "`crc8`, `crc16` and `crc32`",
+        ),
+        (
+            "reflect",
+            c.reflect.is_some(),
+            model,
+            "`crc8`, `crc16` and `crc32`",
+        ),
         (
             "data_id_at",
             c.data_id_at.is_some(),
-            crc8,
-            "`crc8` (a sum has no order)",
+            model,
+            "`crc8`, `crc16` and `crc32` (a sum has no order)",
         ),
         (
             "xor_out",
             c.xor_out.is_some(),
-            crc8 || sum,
-            "`crc8` and `sum`",
+            model || sum,
+            "`crc8`, `crc16`, `crc32` and `sum`",
         ),
         (
             "data_id_bytes",
             c.data_id_bytes.is_some(),
-            crc8 || sum,
-            "`crc8` and `sum`",
+            model || sum,
+            "`crc8`, `crc16`, `crc32` and `sum`",
         ),
         ("negate", c.negate.is_some(), sum, "`sum`"),
     ] {
@@ -1240,6 +1311,24 @@ fn checksum_models(
             ));
         }
     }
+    // Every value within the register (a byte but for crc16 and crc32).
+    let width = match c.scheme {
+        Scheme::Crc16 => 16,
+        Scheme::Crc32 => 32,
+        _ => 8,
+    };
+    let max = u32::MAX >> (32 - width);
+    for (k, v) in [("init", c.init), ("poly", c.poly), ("xor_out", c.xor_out)] {
+        if let Some(v) = v.filter(|&v| v > max) {
+            return Err((
+                k,
+                format!(
+                    "{v:#x} does not fit in the {width} bits of scheme `{}` (at most {max:#x})",
+                    c.scheme.name()
+                ),
+            ));
+        }
+    }
     let data_id_bytes = c.data_id_bytes.unwrap_or(if c.data_id.is_some() {
         DataIdBytes::LowHigh
     } else {
@@ -1248,22 +1337,25 @@ fn checksum_models(
     let xor_out = c.xor_out.unwrap_or(0);
     if sum {
         let s = e2e::ByteSum {
-            init: c.init.unwrap_or(0),
+            init: c.init.unwrap_or(0) as u8,
             negate: c.negate.unwrap_or(false),
-            xor_out,
+            xor_out: xor_out as u8,
             data_id_bytes,
         };
-        return Ok((e2e::Crc8Model::default(), s));
+        return Ok((e2e::Crc8Model::default(), s, e2e::CrcModel::default()));
     }
-    if !crc8 {
+    if !model {
         return Ok(Default::default());
     }
     let Some(poly) = c.poly else {
         return Err((
             "poly",
-            "scheme `crc8` needs its polynomial, without the x^8 term and MSB first as the \
-             reveng catalogue writes it (e.g. 0x1D for CRC-8/SAE-J1850, 0x07 for CRC-8/SMBUS)"
-                .into(),
+            format!(
+                "scheme `{}` needs its polynomial, without the x^{width} term and MSB first as \
+                 the reveng catalogue writes it (e.g. 0x1D for CRC-8/SAE-J1850, 0x1021 for \
+                 CRC-16/CCITT-FALSE, 0x04C11DB7 for CRC-32)",
+                c.scheme.name()
+            ),
         ));
     };
     if poly & 1 == 0 {
@@ -1271,7 +1363,8 @@ fn checksum_models(
             "poly",
             format!(
                 "{poly:#04x} has no x^0 term (an even value); a CRC's polynomial is odd, e.g. \
-                 0x1D, 0x2F, 0x07 (a reversed polynomial? give the normal one and reflect = true)"
+                 0x1D, 0x2F, 0x07, 0x1021, 0x8005 (a reversed polynomial? give the normal one and \
+                 reflect = true)"
             ),
         ));
     }
@@ -1282,15 +1375,32 @@ fn checksum_models(
                 .into(),
         ));
     }
+    let (init, reflect, data_id_at) = (
+        c.init.unwrap_or(0),
+        c.reflect.unwrap_or(false),
+        c.data_id_at.unwrap_or_default(),
+    );
+    if wide {
+        let m = e2e::CrcModel {
+            width: width as u8,
+            poly,
+            init,
+            xor_out,
+            reflect,
+            data_id_bytes,
+            data_id_at,
+        };
+        return Ok((e2e::Crc8Model::default(), e2e::ByteSum::default(), m));
+    }
     let m = e2e::Crc8Model {
-        poly,
-        init: c.init.unwrap_or(0),
-        xor_out,
-        reflect: c.reflect.unwrap_or(false),
+        poly: poly as u8,
+        init: init as u8,
+        xor_out: xor_out as u8,
+        reflect,
         data_id_bytes,
-        data_id_at: c.data_id_at.unwrap_or_default(),
+        data_id_at,
     };
-    Ok((m, e2e::ByteSum::default()))
+    Ok((m, e2e::ByteSum::default(), e2e::CrcModel::default()))
 }
 
 /// Overlap check: plain signals and the switch must be disjoint; a multiplexed signal must be

@@ -126,8 +126,9 @@ pub struct Layout {
     pub mac_start: u32,
     /// Its width, 8..=64, whole bytes.
     pub mac_bits: u32,
-    /// A byte also zeroed in the MAC input: the E2E checksum, computed after the MAC.
-    pub zero_byte: Option<usize>,
+    /// Bytes also zeroed in the MAC input, (first, count): the E2E checksum's, computed after
+    /// the MAC.
+    pub zero_bytes: Option<(usize, usize)>,
     /// How far, in ms, a frame's freshness may be from the receiver's clock (latency, stalls,
     /// the sender running ahead): ≥ 1 and below half of 2^`freshness_bits`.
     pub window: u64,
@@ -164,14 +165,16 @@ impl Layout {
         if f0 < m1 && m0 < f1 {
             return Err("freshness and MAC overlap".into());
         }
-        if let Some(z) = self.zero_byte {
-            if z >= len
-                || self.mac_bytes().contains(&z)
-                || (f0 / 8..f1.div_ceil(8)).contains(&(z as u32))
-            {
-                return Err(format!(
-                    "the E2E checksum byte {z} overlaps the freshness or the MAC"
-                ));
+        if let Some((z0, zn)) = self.zero_bytes {
+            for z in z0..z0 + zn {
+                if z >= len
+                    || self.mac_bytes().contains(&z)
+                    || (f0 / 8..f1.div_ceil(8)).contains(&(z as u32))
+                {
+                    return Err(format!(
+                        "the E2E checksum byte {z} overlaps the freshness or the MAC"
+                    ));
+                }
             }
         }
         if self.window == 0 || self.window >= 1u64 << (self.freshness_bits - 1) {
@@ -230,8 +233,8 @@ fn mac_input(layout: &Layout, data: &[u8], fv: u64, buf: &mut [u8; 74]) -> usize
     for i in layout.mac_bytes() {
         buf[2 + i] = 0;
     }
-    if let Some(z) = layout.zero_byte {
-        buf[2 + z] = 0;
+    if let Some((z0, zn)) = layout.zero_bytes {
+        buf[2 + z0..2 + z0 + zn].fill(0);
     }
     buf[2 + data.len()..10 + data.len()].copy_from_slice(&fv.to_be_bytes());
     10 + data.len()
@@ -394,7 +397,7 @@ mod tests {
             freshness_bits: 8,
             mac_start: 40,
             mac_bits: 24,
-            zero_byte: None,
+            zero_bytes: None,
             window: 16,
         }
     }

@@ -26,7 +26,27 @@ SCHEMES = {
     "C8R": dict(scheme="crc8", poly=0x07, init=0xC1, reflect=True, data_id=0x0BAD, data_id_bytes="low-high",
                 data_id_at="end", chk="Crc"),
     "S8": dict(scheme="sum", init=8, negate=True, data_id=0x1234, data_id_bytes="low-high", chk="Chks"),
+    "P5": dict(scheme="autosar-p5", data_id=0x1234, chk="Crc"),
+    "C16": dict(scheme="crc16", poly=0x8005, reflect=True, data_id=0x4C21, data_id_bytes="high-low", chk="Crc"),
+    "C32": dict(scheme="crc32", poly=0xF4ACFB13, init=0xFFFFFFFF, xor_out=0xFFFFFFFF, reflect=True, data_id=0x0BAD,
+                data_id_bytes="low-high", data_id_at="end", chk="Crc"),
 }
+
+
+@pytest.mark.parametrize("name, width, poly, init, xorout, reflect", [
+    ("Crc16CcittFalse", 16, 0x1021, 0xFFFF, 0, False), ("Crc16Arc", 16, 0x8005, 0, 0, True),
+    ("Crc16X25", 16, 0x1021, 0xFFFF, 0xFFFF, True), ("Crc16Dnp", 16, 0x3D65, 0, 0xFFFF, True),
+    ("Crc32", 32, 0x04C11DB7, 0xFFFFFFFF, 0xFFFFFFFF, True), ("Crc32Bzip2", 32, 0x04C11DB7, 0xFFFFFFFF, 0xFFFFFFFF, False),
+    ("Crc32Autosar", 32, 0xF4ACFB13, 0xFFFFFFFF, 0xFFFFFFFF, True), ("Crc32Posix", 32, 0x04C11DB7, 0, 0xFFFFFFFF, False),
+])
+def test_the_independent_wide_crcs_agree_with_crccheck(name, width, poly, init, xorout, reflect):
+    """The bitwise CRC-16s and CRC-32s against crccheck's catalogue classes (a third
+    implementation), on the check string and random data."""
+    from crccheck import crc
+    ref = getattr(crc, name)
+    rng = random.Random(name)
+    for data in [b"123456789"] + [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 12))) for _ in range(50)]:
+        assert e2e.crc_bitwise(data, width, poly, init, xorout, reflect) == ref.calc(data), (name, data.hex())
 
 
 @pytest.mark.parametrize("name, poly, init, xorout, reflect, check", [
@@ -46,11 +66,15 @@ def test_encoded_checksums_match_an_independent_implementation(bsg_hil, root, na
     msg = db.get_message_by_name(name)
     spec = dict(SCHEMES[name])
     chk = spec.pop("chk")
-    crc_byte = msg.get_signal_by_name(chk).start // 8
+    crc_sig = msg.get_signal_by_name(chk)
+    crc_byte, crc_bits = crc_sig.start // 8, e2e.signal_bits(crc_sig)
+    if crc_sig.byte_order == "big_endian":
+        crc_byte = min(crc_bits) // 8
+    b_max = (1 << msg.get_signal_by_name("B").length) - 1
     rng = random.Random(name)
     for _ in range(25):
-        counter = rng.randrange(15 if spec["scheme"] == "autosar-p1" else 16)
-        a, b = rng.randint(-3000, 3000), rng.randint(0, 60000)
+        counter = rng.randrange({"autosar-p1": 15, "autosar-p5": 256}.get(spec["scheme"], 16))
+        a, b = rng.randint(-3000, 3000), rng.randint(0, min(b_max, 60000))
         p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, name, f"A={a}", f"B={b}", f"Cnt={counter}"],
                            cwd=root, capture_output=True, text=True, check=True)
         ident, data = p.stdout.strip().split("#")
@@ -58,8 +82,9 @@ def test_encoded_checksums_match_an_independent_implementation(bsg_hil, root, na
         assert int(ident, 16) == msg.frame_id
         v = msg.decode(frame, decode_choices=False, scaling=False)
         assert v["Cnt"] == counter and v["B"] == b
-        want = e2e.scheme_checksum(spec["scheme"], frame, crc_byte, counter=counter, **{k: w for k, w in spec.items() if k != "scheme"})
-        assert frame[crc_byte] == want, (name, frame.hex(), hex(want))
+        want = e2e.scheme_checksum(spec["scheme"], frame, crc_byte, counter=counter, crc_len=crc_sig.length // 8,
+                                   **{k: w for k, w in spec.items() if k != "scheme"})
+        assert e2e.get_bits(frame, crc_bits) == want, (name, frame.hex(), hex(want))
         # decode: the right checksum is accepted, one flipped data bit is not.
         bad = bytearray(frame)
         bad[(crc_byte + 3) % 8] ^= 0x04
@@ -99,7 +124,7 @@ def test_signal_bits_place_values_where_cantools_does(root, dbc):
     assert n > 100
 
 
-@pytest.mark.parametrize("name", ["C8", "C8R", "S8", "J_Crc", "X_Xor"])
+@pytest.mark.parametrize("name", ["C8", "C8R", "S8", "J_Crc", "X_Xor", "P5", "C16", "C32"])
 def test_the_gateways_spec_from_the_scenario_table_checks_what_bsg_hil_encodes(bsg_hil, root, name):
     """The python gateway reads a message's E2E from the scenario's ``[bus.e2e.<Message>]``
     table (spec_from_config): the checksum it computes from that table is the one bsg-hil
@@ -115,7 +140,10 @@ def test_the_gateways_spec_from_the_scenario_table_checks_what_bsg_hil_encodes(b
         p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, name, f"A={a}", f"Cnt={counter}"],
                            cwd=root, capture_output=True, text=True, check=True)
         frame = bytes.fromhex(p.stdout.strip().split("#")[1])
-        assert e2e.frame_crc(spec, frame) == frame[spec.crc_byte], (name, frame.hex())
+        assert e2e.frame_crc(spec, frame) == e2e.read_crc(spec, frame), (name, frame.hex())
+        # What the gateway writes into a frame it edits is that checksum.
+        edited = e2e.write_crc(spec, bytearray(frame))
+        assert bytes(edited) == frame, (name, frame.hex(), edited.hex())
 
 
 def test_crc8_keys_are_checked_by_the_gateway_as_by_bsg_hil(root):

@@ -42,6 +42,10 @@ class E2eSpec:
     data_id_bytes: str = "none"
     data_id_at: str = "start"
     negate: bool = False
+    # The checksum signal's bit positions (least significant first; empty: its one byte at
+    # crc_byte) and the scheme's CRC width (crc16, crc32, autosar-p5).
+    crc_bits: tuple = ()
+    width: int = 8
 
     @property
     def modulus(self) -> int:
@@ -111,10 +115,14 @@ def e2e_spec(msg: cantools.database.can.Message, db: cantools.database.can.Datab
     return E2eSpec(int(data_id), counter.name, crc.name, crc.start // 8, counter_bits=tuple(signal_bits(counter)))
 
 
-SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2", "crc8", "sum")
+SCHEMES = ("none", "counter", "xor", "crc8-sae-j1850", "crc8-autosar", "autosar-p1", "autosar-p2", "crc8", "sum",
+           "crc16", "crc32", "autosar-p5")
+# The width of each scheme's checksum signal (8 bits for the others).
+CHECKSUM_BITS = {"crc16": 16, "crc32": 32, "autosar-p5": 16}
+CRC_MODELS = ("crc8", "crc16", "crc32")
 # The keys of the parametrised schemes, and which take each.
-MODEL_KEYS = {"poly": ("crc8",), "reflect": ("crc8",), "data_id_at": ("crc8",), "xor_out": ("crc8", "sum"),
-              "data_id_bytes": ("crc8", "sum"), "negate": ("sum",)}
+MODEL_KEYS = {"poly": CRC_MODELS, "reflect": CRC_MODELS, "data_id_at": CRC_MODELS, "xor_out": CRC_MODELS + ("sum",),
+              "data_id_bytes": CRC_MODELS + ("sum",), "negate": ("sum",)}
 CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes",
                "max_delta"} | set(MODEL_KEYS)
 
@@ -147,17 +155,18 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
             raise ConfigError(f"{where}: key {key!r}: {msg.name} has no signal {name!r}") from None
 
     counter, crc = signal("counter"), signal("checksum")
-    if scheme in ("counter", "autosar-p1", "autosar-p2") and counter is None:
+    if scheme in ("counter", "autosar-p1", "autosar-p2", "autosar-p5") and counter is None:
         raise ConfigError(f"{where}: key 'counter': scheme {scheme} needs one")
     if scheme != "counter" and crc is None:
         raise ConfigError(f"{where}: key 'checksum': scheme {scheme} needs one")
-    if crc is not None and (crc.length != 8 or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
-        raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned 8-bit signal")
+    width = CHECKSUM_BITS.get(scheme, 8)
+    if crc is not None and (crc.length != width or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
+        raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned {width}-bit signal")
     for key in sorted(set(MODEL_KEYS) & set(table)):
         if scheme not in MODEL_KEYS[key]:
-            raise ConfigError(f"{where}: key {key!r}: only scheme {' and '.join(MODEL_KEYS[key])} takes it")
-    if scheme == "crc8" and "poly" not in table:
-        raise ConfigError(f"{where}: key 'poly': scheme crc8 needs its polynomial")
+            raise ConfigError(f"{where}: key {key!r}: only scheme {', '.join(MODEL_KEYS[key])} takes it")
+    if scheme in CRC_MODELS and "poly" not in table:
+        raise ConfigError(f"{where}: key 'poly': scheme {scheme} needs its polynomial")
     covered = table.get("bytes")
     return E2eSpec(
         data_id=int(table.get("data_id", 0)),
@@ -176,17 +185,34 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         data_id_bytes=table.get("data_id_bytes", "low-high" if "data_id" in table else "none"),
         data_id_at=table.get("data_id_at", "start"),
         negate=bool(table.get("negate", False)),
+        crc_bits=tuple(signal_bits(crc)) if crc is not None else (),
+        width=width,
     )
 
 
 def frame_crc(spec: E2eSpec, payload: bytes) -> int:
-    """The checksum byte ``payload`` must carry under ``spec``'s scheme (CRC-8 SAE J1850 over
-    the data ID, low byte first, and the payload without the checksum byte, by default)."""
+    """The checksum ``payload`` must carry under ``spec``'s scheme (CRC-8 SAE J1850 over the
+    data ID, low byte first, and the payload without the checksum byte, by default)."""
     counter = get_bits(payload, spec.counter_bits) if spec.counter_bits else 0
     return scheme_checksum(spec.scheme, bytes(payload), spec.crc_byte, counter=counter, data_id=spec.data_id,
                            data_id_mode=spec.data_id_mode, data_id_list=list(spec.data_id_list), init=spec.init,
                            covered=spec.covered, poly=spec.poly, xor_out=spec.xor_out, reflect=spec.reflect,
-                           data_id_bytes=spec.data_id_bytes, data_id_at=spec.data_id_at, negate=spec.negate)
+                           data_id_bytes=spec.data_id_bytes, data_id_at=spec.data_id_at, negate=spec.negate,
+                           crc_len=spec.width // 8)
+
+
+def read_crc(spec: E2eSpec, payload) -> int:
+    """The checksum a frame carries (its checksum signal, in its byte order)."""
+    return get_bits(payload, spec.crc_bits) if spec.crc_bits else payload[spec.crc_byte]
+
+
+def write_crc(spec: E2eSpec, data: bytearray) -> bytearray:
+    """Fills in the checksum ``spec``'s scheme asks of ``data`` (in place)."""
+    c = frame_crc(spec, bytes(data))
+    if spec.crc_bits:
+        return set_bits(data, spec.crc_bits, c)
+    data[spec.crc_byte] = c
+    return data
 
 
 def protect(db, msg: cantools.database.can.Message, values: dict, counter: int) -> bytes:
@@ -235,13 +261,35 @@ def crc8_reflected(data: bytes, poly: int, init: int, xorout: int) -> int:
     return crc ^ xorout
 
 
+def crc_bitwise(data: bytes, width: int, poly: int, init: int, xorout: int, reflect: bool) -> int:
+    """A bitwise CRC of any width of the Rocksoft model; reflected, it runs LSB first with the
+    reversed polynomial (as :func:`crc8_reflected`), so the register starts at the reflected
+    ``init`` and needs no reflection at the end."""
+    mask = (1 << width) - 1
+    rev = lambda x: int(f"{x:0{width}b}"[::-1], 2)
+    if reflect:
+        rpoly, crc = rev(poly), rev(init)
+        for b in data:
+            crc ^= b
+            for _ in range(8):
+                crc = (crc >> 1) ^ rpoly if crc & 1 else crc >> 1
+        return crc ^ xorout
+    crc = init
+    for b in data:
+        crc ^= b << (width - 8)
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & mask if crc >> (width - 1) & 1 else (crc << 1) & mask
+    return crc ^ xorout
+
+
 def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, data_id: int = 0,
                     data_id_mode: str = "both", data_id_list=None, init: int = 0, covered=None, poly: int = 0,
                     xor_out: int = 0, reflect: bool = False, data_id_bytes: str = "none",
-                    data_id_at: str = "start", negate: bool = False) -> int:
-    """The checksum byte a frame must carry under a scheme (see src/dbc/e2e.rs for the table)."""
+                    data_id_at: str = "start", negate: bool = False, crc_len: int = 1) -> int:
+    """The checksum a frame must carry under a scheme (see src/dbc/e2e.rs for the table); the
+    checksum's ``crc_len`` bytes from ``crc_byte`` on are left out of the covered bytes."""
     lo, hi = covered if covered else (0, len(frame))
-    data = bytes(b for i, b in enumerate(frame) if lo <= i < hi and i != crc_byte)
+    data = bytes(b for i, b in enumerate(frame) if lo <= i < hi and not crc_byte <= i < crc_byte + crc_len)
     ident = bytes([data_id & 0xFF, data_id >> 8])
     if scheme == "xor":
         x = init
@@ -265,4 +313,10 @@ def scheme_checksum(scheme: str, frame: bytes, crc_byte: int, counter: int = 0, 
     if scheme == "crc8":
         fed = idb + data if data_id_at == "start" else data + idb
         return (crc8_reflected if reflect else crc8)(fed, poly, init, xor_out)
+    if scheme in ("crc16", "crc32"):
+        fed = idb + data if data_id_at == "start" else data + idb
+        return crc_bitwise(fed, 16 if scheme == "crc16" else 32, poly, init, xor_out, reflect)
+    if scheme == "autosar-p5":
+        # CRC-16/CCITT-FALSE over the data, then the data ID, low byte first.
+        return crc_bitwise(data + ident, 16, 0x1021, 0xFFFF, 0x0000, False)
     raise ValueError(scheme)

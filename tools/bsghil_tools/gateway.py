@@ -390,7 +390,7 @@ class Gateway:
         if counter is not None and spec.counter_bits:
             e2e.set_bits(data, spec.counter_bits, counter % spec.modulus)
         if spec.crc_byte is not None:
-            data[spec.crc_byte] = e2e.frame_crc(spec, bytes(data))
+            e2e.write_crc(spec, data)
         return data
 
     def counter_of(self, m, data):
