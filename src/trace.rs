@@ -36,17 +36,30 @@ pub struct EcuRow {
     pub bsg_speed_rad_s: f64,
     /// The identification's excitation in the request (`[ecu.identify]`; 0 without).
     pub excitation_nm: f64,
+    /// The inverter mode the ECU asked for this cycle: the bench's code (0 off, 1 standby,
+    /// 2 torque, 3 fault-reset) ...
+    pub mode_sent: u8,
+    /// ... and the value it sends for it in the DBC's mode signal (the role's map; NaN without
+    /// a mode signal).
+    pub mode_sent_dbc: f64,
+    /// The inverter state the ECU read: the bench's code (0 init, 1 disabled, 2 ready,
+    /// 3 torque-control, 4 fault; None while the status is not usable or its code unmapped) ...
+    pub inverter_state: Option<u8>,
+    /// ... and the state signal's value in the last accepted status frame, as the DBC decodes
+    /// it (NaN before the first).
+    pub inverter_state_dbc: f64,
 }
 
 /// Header of ecu-trace.csv.
 pub const ECU_TRACE_HEADER: &str =
-    "t_s,speed_ref_rad_s,torque_request_nm,ecu_state,saturated,feedback_valid,bsg_speed_rad_s,excitation_nm";
+    "t_s,speed_ref_rad_s,torque_request_nm,ecu_state,saturated,feedback_valid,bsg_speed_rad_s,excitation_nm,mode_sent,mode_sent_dbc,inverter_state,inverter_state_dbc";
 
-/// Writes one ECU row (no header); the state by its code.
+/// Writes one ECU row (no header); the states by their codes, an unknown inverter state as −1,
+/// a value not there as `NaN`.
 pub fn write_ecu_row(w: &mut impl Write, r: &EcuRow) -> std::io::Result<()> {
     writeln!(
         w,
-        "{:.6},{:.4},{:.4},{},{},{},{:.5},{:.5}",
+        "{:.6},{:.4},{:.4},{},{},{},{:.5},{:.5},{},{},{},{}",
         r.t_s,
         r.speed_ref_rad_s,
         r.torque_request_nm,
@@ -54,7 +67,11 @@ pub fn write_ecu_row(w: &mut impl Write, r: &EcuRow) -> std::io::Result<()> {
         u8::from(r.saturated),
         u8::from(r.feedback_valid),
         r.bsg_speed_rad_s,
-        r.excitation_nm
+        r.excitation_nm,
+        r.mode_sent,
+        r.mode_sent_dbc,
+        r.inverter_state.map_or(-1, i16::from),
+        r.inverter_state_dbc
     )
 }
 
@@ -67,9 +84,15 @@ pub fn read_ecu_csv(path: &Path) -> std::io::Result<(Vec<EcuRow>, usize)> {
         let state = v
             .get(3)
             .and_then(|&c| EcuState::from_code(c as u8).filter(|_| c.fract() == 0.0));
+        let code = |i: usize| {
+            v.get(i)
+                .filter(|c| (0.0..=255.0).contains(*c) && c.fract() == 0.0)
+                .map(|&c| c as u8)
+        };
         match (v.len(), state) {
-            // 8 columns; 6 in files written before the speed and excitation columns.
-            (6 | 8, Some(state)) => rows.push(EcuRow {
+            // 12 columns; 6 and 8 in files written before the speed and excitation columns and
+            // before the handshake's.
+            (6 | 8 | 12, Some(state)) => rows.push(EcuRow {
                 t_s: v[0],
                 speed_ref_rad_s: v[1],
                 torque_request_nm: v[2],
@@ -78,6 +101,10 @@ pub fn read_ecu_csv(path: &Path) -> std::io::Result<(Vec<EcuRow>, usize)> {
                 feedback_valid: v[5] != 0.0,
                 bsg_speed_rad_s: v.get(6).copied().unwrap_or(f64::NAN),
                 excitation_nm: v.get(7).copied().unwrap_or(0.0),
+                mode_sent: code(8).unwrap_or(0),
+                mode_sent_dbc: v.get(9).copied().unwrap_or(f64::NAN),
+                inverter_state: code(10),
+                inverter_state_dbc: v.get(11).copied().unwrap_or(f64::NAN),
             }),
             _ => bad += 1,
         }
@@ -326,4 +353,79 @@ pub fn read_trace_csv(path: &Path, ratio: f64) -> std::io::Result<(Vec<TraceRow>
         });
     }
     Ok((rows, bad))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// ecu-trace.csv reads back what was written: the handshake's columns with an unknown
+    /// state (−1) and values not there (NaN), and files of the older 8-column layout.
+    #[test]
+    fn ecu_rows_round_trip_through_the_csv() {
+        let rows = [
+            EcuRow {
+                t_s: 0.001,
+                state: EcuState::Standby,
+                bsg_speed_rad_s: f64::NAN,
+                mode_sent: 1,
+                mode_sent_dbc: 2.0,
+                inverter_state: None,
+                inverter_state_dbc: f64::NAN,
+                ..EcuRow::default()
+            },
+            EcuRow {
+                t_s: 0.02,
+                speed_ref_rad_s: 12.5,
+                torque_request_nm: -3.25,
+                state: EcuState::Cranking,
+                saturated: true,
+                feedback_valid: true,
+                bsg_speed_rad_s: 100.125,
+                excitation_nm: 0.5,
+                mode_sent: 2,
+                mode_sent_dbc: 5.0,
+                inverter_state: Some(3),
+                inverter_state_dbc: 4.0,
+            },
+        ];
+        let dir = std::env::temp_dir().join(format!("bsg-hil-ecu-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("ecu-trace.csv");
+        let mut w = Vec::new();
+        writeln!(w, "{ECU_TRACE_HEADER}").unwrap();
+        for r in &rows {
+            write_ecu_row(&mut w, r).unwrap();
+        }
+        std::fs::write(&f, &w).unwrap();
+        let (back, bad) = read_ecu_csv(&f).unwrap();
+        assert_eq!(bad, 0);
+        assert_eq!(back[1], rows[1]);
+        // NaN is not equal to itself: field by field.
+        assert!(back[0].bsg_speed_rad_s.is_nan() && back[0].inverter_state_dbc.is_nan());
+        assert_eq!(
+            (
+                back[0].mode_sent,
+                back[0].mode_sent_dbc,
+                back[0].inverter_state
+            ),
+            (1, 2.0, None)
+        );
+        assert_eq!(
+            ECU_TRACE_HEADER.split(',').count(),
+            String::from_utf8(w)
+                .unwrap()
+                .lines()
+                .nth(1)
+                .unwrap()
+                .split(',')
+                .count()
+        );
+        // An older file: 8 columns, the handshake unknown.
+        std::fs::write(&f, "h\n0.001000,0,0,1,0,1,3.0,0.0\n").unwrap();
+        let (old, bad) = read_ecu_csv(&f).unwrap();
+        assert_eq!((old.len(), bad), (1, 0));
+        assert!(old[0].inverter_state.is_none() && old[0].mode_sent_dbc.is_nan());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

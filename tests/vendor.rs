@@ -228,3 +228,42 @@ fn a_vendor_with_a_crc16_runs_and_a_corrupt_crc16_is_a_safe_state() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The ECU's own trace follows the handshake in the vendor's codes (what a bench engineer
+/// otherwise decodes from a candump): the mode it asks for and the inverter state it reads, each
+/// as the bench's code and as the vendor's DBC value, consistent with the scenario's maps
+/// (torque = 5, standby = 2; torque-control = 4, ready = 3). Torque is never asked for before
+/// the inverter reports torque control, and torque mode comes before the inverter enters it.
+#[test]
+fn the_ecu_trace_shows_the_handshake_in_the_vendors_codes() {
+    use bsg_hil::node::safety::{InverterState as S, OpMode};
+    let r = sim::run(&load(&[]), TuningKind::ActiveDamping).unwrap();
+    let rows = &r.ecu_trace;
+    assert!(rows.len() >= 70, "{}", rows.len());
+    let vendor_mode = |m: OpMode| match m {
+        OpMode::Off => 0.0,
+        OpMode::Standby => 2.0,
+        OpMode::Torque => 5.0,
+        OpMode::FaultReset => 7.0,
+    };
+    for x in rows {
+        let mode = OpMode::from_code(x.mode_sent).unwrap();
+        assert_eq!(x.mode_sent_dbc, vendor_mode(mode), "{x:?}");
+        match x.inverter_state.and_then(S::from_code) {
+            Some(S::TorqueControl) => assert_eq!(x.inverter_state_dbc, 4.0, "{x:?}"),
+            Some(S::Ready) => assert_eq!(x.inverter_state_dbc, 3.0, "{x:?}"),
+            Some(S::Disabled) => assert!([1.0, 2.0].contains(&x.inverter_state_dbc)),
+            Some(S::Init) => assert_eq!(x.inverter_state_dbc, 0.0, "{x:?}"),
+            Some(S::Fault) => panic!("no fault in this run: {x:?}"),
+            None => assert!(!x.feedback_valid, "{x:?}"),
+        }
+        if x.torque_request_nm != 0.0 {
+            assert_eq!(x.inverter_state, Some(S::TorqueControl.code()), "{x:?}");
+        }
+    }
+    let first = |f: &dyn Fn(&bsg_hil::trace::EcuRow) -> bool| rows.iter().position(f);
+    let torque_mode = first(&|x| x.mode_sent == OpMode::Torque.code()).unwrap();
+    let in_torque = first(&|x| x.inverter_state == Some(S::TorqueControl.code())).unwrap();
+    let torque = first(&|x| x.torque_request_nm != 0.0).unwrap();
+    assert!(torque_mode < in_torque && in_torque <= torque);
+}

@@ -103,6 +103,11 @@ pub struct EcuNode {
     out: Outbox,
     /// The BSG speed read this cycle (traced).
     speed_read_rad_s: f64,
+    /// The handshake as the trace shows it: the mode asked for in the last cycle (bench code,
+    /// DBC value), the inverter state read (bench code; None: not usable or unmapped) and its
+    /// DBC value (NaN before the first accepted frame).
+    mode_sent: (u8, f64),
+    inverter_state: (Option<u8>, f64),
     cycle_s: f64,
     last: Option<EcuOutputs>,
     feedback_valid: bool,
@@ -190,6 +195,8 @@ impl EcuNode {
             out: Outbox::new(db, &roles.ecu_tx(), t0_s, super::TX_TOL_S)?,
             mon: Monitor::new(db, p.monitor),
             speed_read_rad_s: f64::NAN,
+            mode_sent: (OpMode::Off.code(), f64::NAN),
+            inverter_state: (None, f64::NAN),
             db: db.clone(),
             roles,
             cycle_s: p.ecu.ecu.cycle_s,
@@ -278,6 +285,15 @@ impl EcuNode {
         }
         let rpm = |r| crate::rpm_to_rad_s(read(mon, roles, r).unwrap_or(0.0));
         self.speed_read_rad_s = rpm(R::BsgSpeed);
+        self.inverter_state = (
+            inv_state
+                .filter(|_| usable(mon, roles, R::InverterState, t_s, false))
+                .map(InverterState::code),
+            roles
+                .get(R::InverterState)
+                .filter(|b| mon.counts(b.at.msg).accepted > 0)
+                .map_or(f64::NAN, |b| mon.values(b.at.msg)[b.at.sig]),
+        );
         let inp = EcuInputs {
             bsg_speed_rad_s: self.speed_read_rad_s,
             crank_speed_rad_s: rpm(R::CrankSpeed),
@@ -516,6 +532,12 @@ impl EcuNode {
         f.value(db, r, R::TorqueRequest, out.torque_request_nm);
         // Every mode has a DBC code (checked when the map was resolved).
         f.code(db, r, R::InverterMode, mode.code());
+        self.mode_sent = (
+            mode.code(),
+            r.get(R::InverterMode)
+                .and_then(|b| b.encode_code(mode.code()))
+                .unwrap_or(f64::NAN),
+        );
         f.value(db, r, R::InverterEnable, on(out.inverter_enable));
         f.value(db, r, R::SpeedLimit, self.speed_limit_rpm);
         f.value(db, r, R::FuelEnable, on(out.fuel_enable));
@@ -624,6 +646,10 @@ impl Node for EcuNode {
             feedback_valid: self.feedback_valid,
             bsg_speed_rad_s: self.speed_read_rad_s,
             excitation_nm: self.ecu.excitation_nm(),
+            mode_sent: self.mode_sent.0,
+            mode_sent_dbc: self.mode_sent.1,
+            inverter_state: self.inverter_state.0,
+            inverter_state_dbc: self.inverter_state.1,
         }));
         match self.stop {
             Some((exit, _)) => Flow::Stop(exit),
