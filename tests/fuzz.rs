@@ -660,6 +660,13 @@ fn fuzz_the_frame_decoder_and_monitor() {
             .iter(),
         )
         .map(|p| Database::load(Path::new(p)).unwrap())
+        // Every configured scheme, the 16- and 32-bit CRCs among them.
+        .chain(std::iter::once(
+            bsg_hil::config::Scenario::load(Path::new("tests/dbc/e2e_schemes.toml"), &[])
+                .unwrap()
+                .load_dbc()
+                .unwrap(),
+        ))
         .collect();
     let dbs = Arc::new(dbs);
     let seeds: Vec<Vec<u8>> = (0..16u8).map(|k| vec![k; 64]).collect();
