@@ -37,10 +37,10 @@ pub struct EcuRow {
     /// The identification's excitation in the request (`[ecu.identify]`; 0 without).
     pub excitation_nm: f64,
     /// The inverter mode the ECU asked for this cycle: the bench's code (0 off, 1 standby,
-    /// 2 torque, 3 fault-reset) ...
-    pub mode_sent: u8,
-    /// ... and the value it sends for it in the DBC's mode signal (the role's map; NaN without
-    /// a mode signal).
+    /// 2 torque, 3 fault-reset; None in a file written before the column) ...
+    pub mode_sent: Option<u8>,
+    /// ... and the value it asks for in the DBC's mode signal (the role's map; NaN without a
+    /// mode signal). Sent with the mode message's next frame.
     pub mode_sent_dbc: f64,
     /// The inverter state the ECU read: the bench's code (0 init, 1 disabled, 2 ready,
     /// 3 torque-control, 4 fault; None while the status is not usable or its code unmapped) ...
@@ -54,8 +54,8 @@ pub struct EcuRow {
 pub const ECU_TRACE_HEADER: &str =
     "t_s,speed_ref_rad_s,torque_request_nm,ecu_state,saturated,feedback_valid,bsg_speed_rad_s,excitation_nm,mode_sent,mode_sent_dbc,inverter_state,inverter_state_dbc";
 
-/// Writes one ECU row (no header); the states by their codes, an unknown inverter state as −1,
-/// a value not there as `NaN`.
+/// Writes one ECU row (no header); the states by their codes, an unknown mode or inverter state
+/// as −1, a value not there as `NaN`.
 pub fn write_ecu_row(w: &mut impl Write, r: &EcuRow) -> std::io::Result<()> {
     writeln!(
         w,
@@ -68,7 +68,7 @@ pub fn write_ecu_row(w: &mut impl Write, r: &EcuRow) -> std::io::Result<()> {
         u8::from(r.feedback_valid),
         r.bsg_speed_rad_s,
         r.excitation_nm,
-        r.mode_sent,
+        r.mode_sent.map_or(-1, i16::from),
         r.mode_sent_dbc,
         r.inverter_state.map_or(-1, i16::from),
         r.inverter_state_dbc
@@ -101,7 +101,7 @@ pub fn read_ecu_csv(path: &Path) -> std::io::Result<(Vec<EcuRow>, usize)> {
                 feedback_valid: v[5] != 0.0,
                 bsg_speed_rad_s: v.get(6).copied().unwrap_or(f64::NAN),
                 excitation_nm: v.get(7).copied().unwrap_or(0.0),
-                mode_sent: code(8).unwrap_or(0),
+                mode_sent: code(8),
                 mode_sent_dbc: v.get(9).copied().unwrap_or(f64::NAN),
                 inverter_state: code(10),
                 inverter_state_dbc: v.get(11).copied().unwrap_or(f64::NAN),
@@ -368,7 +368,7 @@ mod tests {
                 t_s: 0.001,
                 state: EcuState::Standby,
                 bsg_speed_rad_s: f64::NAN,
-                mode_sent: 1,
+                mode_sent: Some(1),
                 mode_sent_dbc: 2.0,
                 inverter_state: None,
                 inverter_state_dbc: f64::NAN,
@@ -383,7 +383,7 @@ mod tests {
                 feedback_valid: true,
                 bsg_speed_rad_s: 100.125,
                 excitation_nm: 0.5,
-                mode_sent: 2,
+                mode_sent: Some(2),
                 mode_sent_dbc: 5.0,
                 inverter_state: Some(3),
                 inverter_state_dbc: 4.0,
@@ -409,7 +409,7 @@ mod tests {
                 back[0].mode_sent_dbc,
                 back[0].inverter_state
             ),
-            (1, 2.0, None)
+            (Some(1), 2.0, None)
         );
         assert_eq!(
             ECU_TRACE_HEADER.split(',').count(),
@@ -426,6 +426,7 @@ mod tests {
         let (old, bad) = read_ecu_csv(&f).unwrap();
         assert_eq!((old.len(), bad), (1, 0));
         assert!(old[0].inverter_state.is_none() && old[0].mode_sent_dbc.is_nan());
+        assert!(old[0].mode_sent.is_none());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -399,6 +399,17 @@ fn bad_wide_crc_configurations_are_refused_naming_the_key() {
             "part of the checksum",
         ),
         (&wide, "P5", cfg(Scheme::AutosarP5), "data_id", "data_id"),
+        // Profile 5's CRC goes low byte first: a Motorola signal would swap its bytes.
+        (
+            &wide,
+            "P5M",
+            E2eConfig {
+                data_id: Some(1),
+                ..cfg(Scheme::AutosarP5)
+            },
+            "checksum",
+            "low byte first",
+        ),
         (
             &wide,
             "P5",
@@ -435,6 +446,7 @@ fn bad_wide_crc_configurations_are_refused_naming_the_key() {
         ("C16", Scheme::Crc16),
         ("C32", Scheme::Crc32),
         ("P5", Scheme::AutosarP5),
+        ("W16", Scheme::Crc16),
     ] {
         assert_eq!(d.by_name(name).unwrap().1.e2e.scheme, scheme);
     }

@@ -247,7 +247,7 @@ fn the_ecu_trace_shows_the_handshake_in_the_vendors_codes() {
         OpMode::FaultReset => 7.0,
     };
     for x in rows {
-        let mode = OpMode::from_code(x.mode_sent).unwrap();
+        let mode = x.mode_sent.and_then(OpMode::from_code).unwrap();
         assert_eq!(x.mode_sent_dbc, vendor_mode(mode), "{x:?}");
         match x.inverter_state.and_then(S::from_code) {
             Some(S::TorqueControl) => assert_eq!(x.inverter_state_dbc, 4.0, "{x:?}"),
@@ -262,7 +262,7 @@ fn the_ecu_trace_shows_the_handshake_in_the_vendors_codes() {
         }
     }
     let first = |f: &dyn Fn(&bsg_hil::trace::EcuRow) -> bool| rows.iter().position(f);
-    let torque_mode = first(&|x| x.mode_sent == OpMode::Torque.code()).unwrap();
+    let torque_mode = first(&|x| x.mode_sent == Some(OpMode::Torque.code())).unwrap();
     let in_torque = first(&|x| x.inverter_state == Some(S::TorqueControl.code())).unwrap();
     let torque = first(&|x| x.torque_request_nm != 0.0).unwrap();
     assert!(torque_mode < in_torque && in_torque <= torque);

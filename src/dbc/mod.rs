@@ -1123,9 +1123,12 @@ impl Database {
             }
             if let Some(i) = crc {
                 let bits = c.scheme.checksum_bits();
+                let wider = m.signals[i].size > bits;
                 checksum_shape(&m.signals[i], bits).map_err(|w| {
                     let hint = match bits {
-                        8 => " (a 16- or 32-bit CRC is scheme `crc16`, `crc32` or `autosar-p5`)",
+                        8 if wider => {
+                            " (a 16- or 32-bit CRC is scheme `crc16`, `crc32` or `autosar-p5`)"
+                        }
                         _ => "",
                     };
                     (
@@ -1134,6 +1137,18 @@ impl Database {
                     )
                 })?;
                 let s = &m.signals[i];
+                // Profile 5 writes its CRC low byte first, whatever else the DBC's signals do.
+                if c.scheme == Scheme::AutosarP5 && !s.little_endian {
+                    return Err((
+                        key("checksum"),
+                        format!(
+                            "{} is a Motorola (big-endian) signal; profile 5's CRC is sent low \
+                             byte first: an Intel signal (`@1`). A vendor's own big-endian CRC-16 \
+                             is scheme `crc16` (poly 0x1021, init 0xFFFF, data_id_at = \"end\")",
+                            s.name
+                        ),
+                    ));
+                }
                 if (s.start_bit / 8) as usize + (s.size as usize) / 8 > m.size {
                     return Err((
                         key("checksum"),

@@ -105,7 +105,7 @@ pub enum Kind {
     Duplicate,
     /// Bits flipped.
     Corrupt(Bits),
-    /// Checksum byte inverted.
+    /// Checksum inverted (its first byte: a 16- or 32-bit CRC is then wrong too).
     BadCrc,
     /// Counter held at its first value, checksum recomputed.
     CounterFreeze,

@@ -646,7 +646,7 @@ impl Node for EcuNode {
             feedback_valid: self.feedback_valid,
             bsg_speed_rad_s: self.speed_read_rad_s,
             excitation_nm: self.ecu.excitation_nm(),
-            mode_sent: self.mode_sent.0,
+            mode_sent: Some(self.mode_sent.0),
             mode_sent_dbc: self.mode_sent.1,
             inverter_state: self.inverter_state.0,
             inverter_state_dbc: self.inverter_state.1,

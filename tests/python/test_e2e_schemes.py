@@ -30,6 +30,8 @@ SCHEMES = {
     "C16": dict(scheme="crc16", poly=0x8005, reflect=True, data_id=0x4C21, data_id_bytes="high-low", chk="Crc"),
     "C32": dict(scheme="crc32", poly=0xF4ACFB13, init=0xFFFFFFFF, xor_out=0xFFFFFFFF, reflect=True, data_id=0x0BAD,
                 data_id_bytes="low-high", data_id_at="end", chk="Crc"),
+    "W16": dict(scheme="crc16", poly=0x1021, init=0xFFFF, xor_out=0xFFFF, reflect=True, data_id=0x5A5A,
+                data_id_bytes="low-high", data_id_at="end", chk="Crc"),
 }
 
 
@@ -87,7 +89,9 @@ def test_encoded_checksums_match_an_independent_implementation(bsg_hil, root, na
         assert e2e.get_bits(frame, crc_bits) == want, (name, frame.hex(), hex(want))
         # decode: the right checksum is accepted, one flipped data bit is not.
         bad = bytearray(frame)
-        bad[(crc_byte + 3) % 8] ^= 0x04
+        # A data byte (outside the checksum's bytes).
+        flip = next(b for b in range(crc_byte + 3, crc_byte + 11) if b % 8 not in {p // 8 for p in crc_bits}) % 8
+        bad[flip] ^= 0x04
         out = subprocess.run([str(bsg_hil), "dbc", "decode", "--config", CFG, f"{ident}#{frame.hex()}",
                               f"{ident}#{bytes(bad).hex()}"], cwd=root, capture_output=True, text=True, check=True)
         good_j, bad_j = [json.loads(l) for l in out.stdout.splitlines()]
@@ -124,7 +128,7 @@ def test_signal_bits_place_values_where_cantools_does(root, dbc):
     assert n > 100
 
 
-@pytest.mark.parametrize("name", ["C8", "C8R", "S8", "J_Crc", "X_Xor", "P5", "C16", "C32"])
+@pytest.mark.parametrize("name", ["C8", "C8R", "S8", "J_Crc", "X_Xor", "P5", "C16", "C32", "W16"])
 def test_the_gateways_spec_from_the_scenario_table_checks_what_bsg_hil_encodes(bsg_hil, root, name):
     """The python gateway reads a message's E2E from the scenario's ``[bus.e2e.<Message>]``
     table (spec_from_config): the checksum it computes from that table is the one bsg-hil
@@ -156,6 +160,20 @@ def test_crc8_keys_are_checked_by_the_gateway_as_by_bsg_hil(root):
         e2e.spec_from_config(msg, dict(base, scheme="crc8-autosar", reflect=True), "f.toml")
     with pytest.raises(e2e.ConfigError, match="'negate': only scheme sum"):
         e2e.spec_from_config(msg, dict(base, poly=7, negate=True), "f.toml")
+
+
+def test_profile_5_on_a_motorola_checksum_is_refused_by_the_gateway_as_by_bsg_hil(bsg_hil, root, tmp_path):
+    """Profile 5 sends its CRC low byte first: a Motorola checksum signal is refused on both
+    sides, naming the key (it would write the CRC's bytes swapped)."""
+    db = cantools.database.load_file(root / "tests/dbc/e2e_schemes.dbc")
+    table = {"scheme": "autosar-p5", "counter": "Cnt", "checksum": "Crc", "data_id": 0x1234}
+    with pytest.raises(e2e.ConfigError, match="'checksum'.*low byte first"):
+        e2e.spec_from_config(db.get_message_by_name("P5M"), table, "f.toml")
+    cfg = tmp_path / "p5m.toml"
+    cfg.write_text(f'include = "{root / CFG}"\n[bus.e2e.P5M]\nscheme = "autosar-p5"\ncounter = "Cnt"\n'
+                   'checksum = "Crc"\ndata_id = 0x1234\n')
+    p = subprocess.run([str(bsg_hil), "config", str(cfg)], cwd=root, capture_output=True, text=True)
+    assert p.returncode == 2 and "bus.e2e.P5M.checksum" in p.stderr and "low byte first" in p.stderr, p.stderr
 
 
 def test_a_negated_sum_makes_the_frames_bytes_sum_to_zero(bsg_hil, root):

@@ -162,6 +162,9 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
     width = CHECKSUM_BITS.get(scheme, 8)
     if crc is not None and (crc.length != width or crc.start % 8 != (0 if crc.byte_order == "little_endian" else 7)):
         raise ConfigError(f"{where}: key 'checksum': {crc.name} is not a byte-aligned {width}-bit signal")
+    if scheme == "autosar-p5" and crc.byte_order != "little_endian":
+        raise ConfigError(f"{where}: key 'checksum': profile 5's CRC is sent low byte first (Intel); "
+                          f"{crc.name} is Motorola")
     for key in sorted(set(MODEL_KEYS) & set(table)):
         if scheme not in MODEL_KEYS[key]:
             raise ConfigError(f"{where}: key {key!r}: only scheme {', '.join(MODEL_KEYS[key])} takes it")
