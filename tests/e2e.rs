@@ -451,3 +451,68 @@ fn bad_wide_crc_configurations_are_refused_naming_the_key() {
         assert_eq!(d.by_name(name).unwrap().1.e2e.scheme, scheme);
     }
 }
+
+/// A DBC whose E2E attributes mark a 16-bit CRC: the attributes' scheme (CRC-8 SAE J1850)
+/// cannot be it. Loaded alone it is refused, naming the signal and where to give the scheme; a
+/// scenario that gives it in `[bus.e2e.<Message>]` loads it (the vendor's file unedited), and
+/// one that does not is refused the same way.
+#[test]
+fn a_wide_crc_in_the_dbcs_e2e_attributes_takes_its_scheme_from_the_scenario() {
+    let text = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 1536 W: 8 A
+ SG_ Crc : 0|16@1+ (1,0) [0|65535] "" B
+ SG_ Cnt : 16|8@1+ (1,0) [0|255] "" B
+ SG_ X : 24|16@1+ (1,0) [0|65535] "" B
+BA_DEF_ BO_ "E2EDataID" INT 0 65535;
+BA_DEF_ SG_ "E2ESignalType" ENUM "None","Counter","CRC";
+BA_DEF_DEF_ "E2EDataID" 0;
+BA_DEF_DEF_ "E2ESignalType" "None";
+BA_ "E2EDataID" BO_ 1536 4660;
+BA_ "E2ESignalType" SG_ 1536 Crc "CRC";
+BA_ "E2ESignalType" SG_ 1536 Cnt "Counter";
+"#;
+    let dir = std::env::temp_dir().join(format!("bsg-hil-wide-attr-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dbc = dir.join("wide.dbc");
+    std::fs::write(&dbc, text).unwrap();
+    let err = Database::load(&dbc).unwrap_err().to_string();
+    assert!(
+        err.contains("W.Crc") && err.contains("[bus.e2e.W]") && err.contains("16-bit"),
+        "{err}"
+    );
+    let root = std::env::current_dir().unwrap();
+    let scenario = |e2e: &str| {
+        let f = dir.join("s.toml");
+        std::fs::write(
+            &f,
+            format!(
+                "include = \"{}\"\n[bus]\ndbc = [\"{}\", \"{}\"]\n{e2e}",
+                root.join("config/engine-start.toml").display(),
+                root.join("dbc/bsg_p0.dbc").display(),
+                dbc.display()
+            ),
+        )
+        .unwrap();
+        bsg_hil::config::Scenario::load(&f, &[])
+            .unwrap()
+            .load_dbc()
+            .map_err(|e| e.to_string())
+    };
+    let err = scenario("").unwrap_err();
+    assert!(err.contains("[bus.e2e.W]"), "{err}");
+    let d = scenario(
+        "[bus.e2e.W]\nscheme = \"autosar-p5\"\ncounter = \"Cnt\"\nchecksum = \"Crc\"\n\
+         data_id = 4660\n",
+    )
+    .unwrap();
+    let (_, m) = d.by_name("W").unwrap();
+    assert_eq!(m.e2e.scheme, Scheme::AutosarP5);
+    let mut frame = [0u8, 0, 0, 0x34, 0x12, 0, 0, 0];
+    e2e::protect(m, &mut frame, 7);
+    assert!(e2e::crc_ok(m, &frame));
+    assert_eq!(frame[2], 7);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -138,7 +138,7 @@ impl Scenario {
         })?;
         // A file that cannot be read is a wrong path in the scenario: named with its key.
         let load = |f: &std::path::Path| {
-            crate::dbc::Database::load(f).map_err(|e| match e {
+            crate::dbc::Database::load_for_scenario(f).map_err(|e| match e {
                 crate::dbc::DbcError::Io { .. } => DbcLoadError::Config(ConfigError::Key {
                     file: self.source.clone(),
                     key: "bus.dbc".into(),
@@ -157,6 +157,9 @@ impl Scenario {
                 key,
                 message,
             })?;
+        if let Some(e) = db.take_unresolved_e2e() {
+            return Err(DbcLoadError::Dbc(e));
+        }
         db.apply_secoc(&self.bus.secoc)
             .map_err(|(key, message)| ConfigError::Key {
                 file: self.source.clone(),

@@ -294,7 +294,34 @@ pub struct Database {
     pub messages: Vec<MessageDef>,
     by_key: HashMap<u32, usize, IdHash>,
     by_name: HashMap<String, usize>,
+    /// Messages whose E2E attributes declare a 16- or 32-bit CRC, which the attributes' scheme
+    /// (CRC-8 SAE J1850) cannot be: (message, the error). A scenario's `[bus.e2e.<Message>]`
+    /// resolves one ([`Self::apply_e2e`]); [`Self::load`] refuses any, as does a scenario
+    /// that leaves one ([`Self::take_unresolved_e2e`]).
+    unresolved_e2e: Vec<(String, Unresolved)>,
 }
+
+/// A DBC file's bytes, refused unreadable or larger than [`MAX_FILE_BYTES`].
+fn read_dbc_file(path: &Path) -> Result<Vec<u8>, DbcError> {
+    let meta = std::fs::metadata(path).map_err(|err| DbcError::Io {
+        file: path.to_path_buf(),
+        err,
+    })?;
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(DbcError::TooLarge {
+            file: path.to_path_buf(),
+            bytes: meta.len(),
+        });
+    }
+    std::fs::read(path).map_err(|err| DbcError::Io {
+        file: path.to_path_buf(),
+        err,
+    })
+}
+
+/// A load error kept for later (see `Database::unresolved_e2e`): file, line, message.
+#[derive(Debug, Clone)]
+struct Unresolved(PathBuf, usize, String);
 
 /// The ID table's hasher: every received frame looks its ID up (twice a millisecond per node
 /// offline), and keys are IDs, not attacker-chosen strings, so SipHash's flood resistance buys
@@ -333,25 +360,37 @@ pub fn id_key(id: u32, extended: bool) -> u32 {
 impl Database {
     /// Loads and validates a DBC file.
     pub fn load(path: &Path) -> Result<Database, DbcError> {
-        let meta = std::fs::metadata(path).map_err(|err| DbcError::Io {
-            file: path.to_path_buf(),
-            err,
-        })?;
-        if meta.len() > MAX_FILE_BYTES {
-            return Err(DbcError::TooLarge {
-                file: path.to_path_buf(),
-                bytes: meta.len(),
-            });
-        }
-        let bytes = std::fs::read(path).map_err(|err| DbcError::Io {
-            file: path.to_path_buf(),
-            err,
-        })?;
-        Self::from_bytes(path, &bytes)
+        Self::from_bytes(path, &read_dbc_file(path)?)
+    }
+
+    /// As [`Self::load`], but a message whose E2E attributes declare a 16- or 32-bit CRC is
+    /// kept for a scenario's `[bus.e2e]` to resolve (then [`Self::take_unresolved_e2e`]).
+    pub fn load_for_scenario(path: &Path) -> Result<Database, DbcError> {
+        Self::parse(path, &read_dbc_file(path)?)
+    }
+
+    /// The first message left with E2E attributes its scheme cannot serve (a 16- or 32-bit
+    /// CRC no `[bus.e2e]` table configured), as its load error.
+    pub fn take_unresolved_e2e(&mut self) -> Option<DbcError> {
+        let first = std::mem::take(&mut self.unresolved_e2e).into_iter().next();
+        first.map(|(_, Unresolved(file, line, message))| DbcError::Invalid {
+            file,
+            line,
+            message,
+        })
     }
 
     /// Parses and validates DBC text given as bytes (UTF-8, else Windows-1252).
     pub fn from_bytes(file: &Path, bytes: &[u8]) -> Result<Database, DbcError> {
+        let mut db = Self::parse(file, bytes)?;
+        match db.take_unresolved_e2e() {
+            Some(e) => Err(e),
+            None => Ok(db),
+        }
+    }
+
+    /// [`Self::from_bytes`], keeping the messages of [`Self::unresolved_e2e`].
+    fn parse(file: &Path, bytes: &[u8]) -> Result<Database, DbcError> {
         let text: std::borrow::Cow<str> = match std::str::from_utf8(bytes) {
             Ok(t) => t.into(),
             Err(_) => {
@@ -540,6 +579,7 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
         message,
     };
     let look = Lookups::of(dbc);
+    let mut unresolved_e2e: Vec<(String, Unresolved)> = Vec::new();
     let has_send_type = look.is_defined("GenMsgSendType");
     let mut messages = Vec::with_capacity(dbc.messages.len());
     let mut by_key = HashMap::with_hasher(IdHash::default());
@@ -773,18 +813,35 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             })?;
         }
         if let Some(i) = crc {
-            checksum_shape(&signals[i], 8).map_err(|why| {
-                let s = &signals[i];
-                invalid(
-                    s.line,
-                    format!(
-                        "signal {}.{}: {why}: the E2E attributes mean CRC-8 SAE J1850 (a 16- or \
-                         32-bit CRC is configured in [bus.e2e.{}] of the scenario, scheme \
-                         `crc16`, `crc32` or `autosar-p5`, without these attributes)",
-                        m.name, s.name, m.name
+            let s = &signals[i];
+            let wide = matches!(s.size, 16 | 32) && checksum_shape(s, s.size).is_ok();
+            let why = checksum_shape(s, 8).err();
+            match why {
+                // A wide CRC: a scenario's [bus.e2e] may say which (the attributes cannot).
+                Some(why) if wide => unresolved_e2e.push((
+                    m.name.clone(),
+                    Unresolved(
+                        file.to_path_buf(),
+                        s.line,
+                        format!(
+                            "signal {}.{}: {why}: the E2E attributes mean CRC-8 SAE J1850; give \
+                             this {}-bit CRC's scheme in the scenario's [bus.e2e.{}] (`crc16`, \
+                             `crc32` or `autosar-p5`, config/README.md)",
+                            m.name, s.name, s.size, m.name
+                        ),
                     ),
-                )
-            })?;
+                )),
+                Some(why) => {
+                    return Err(invalid(
+                        s.line,
+                        format!(
+                            "signal {}.{}: {why}: the E2E attributes mean CRC-8 SAE J1850",
+                            m.name, s.name
+                        ),
+                    ))
+                }
+                None => {}
+            }
         }
         if (counter.is_some() || crc.is_some() || e2e_data_id.is_some())
             && !(counter.is_some() && crc.is_some() && e2e_data_id.is_some())
@@ -899,6 +956,7 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
         messages,
         by_key,
         by_name,
+        unresolved_e2e,
     })
 }
 
@@ -1043,6 +1101,7 @@ impl Database {
             self.messages.push(m);
         }
         self.files.extend(other.files);
+        self.unresolved_e2e.extend(other.unresolved_e2e);
         Ok(())
     }
 
@@ -1064,6 +1123,8 @@ impl Database {
             let Some((mi, _)) = self.by_name(name) else {
                 return Err((key(""), format!("no message `{name}` in the DBC")));
             };
+            // Its scheme given here: the attributes' wide CRC is resolved.
+            self.unresolved_e2e.retain(|(n, _)| n != name);
             let m = &mut self.messages[mi];
             let find =
                 |sig: &Option<String>, what: &str| -> Result<Option<usize>, (String, String)> {
