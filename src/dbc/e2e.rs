@@ -217,37 +217,23 @@ pub struct Crc8Model {
 }
 
 impl Crc8Model {
-    /// One byte into the register (bitwise, MSB first; the byte reflected first when
-    /// `reflect`).
-    #[inline]
-    fn feed(&self, mut reg: u8, bytes: &[u8]) -> u8 {
-        for &b in bytes {
-            reg ^= if self.reflect { b.reverse_bits() } else { b };
-            for _ in 0..8 {
-                reg = if reg & 0x80 != 0 {
-                    (reg << 1) ^ self.poly
-                } else {
-                    reg << 1
-                };
-            }
+    /// The same CRC as a [`CrcModel`] of width 8 (whose bitwise register does the work).
+    fn model(&self) -> CrcModel {
+        CrcModel {
+            width: 8,
+            poly: u32::from(self.poly),
+            init: u32::from(self.init),
+            xor_out: u32::from(self.xor_out),
+            reflect: self.reflect,
+            data_id_bytes: self.data_id_bytes,
+            data_id_at: self.data_id_at,
         }
-        reg
-    }
-
-    /// The register's final value as the checksum: reflected when `reflect`, then XORed.
-    #[inline]
-    fn finish(&self, reg: u8) -> u8 {
-        (if self.reflect {
-            reg.reverse_bits()
-        } else {
-            reg
-        }) ^ self.xor_out
     }
 
     /// The CRC of a byte string alone (no data ID): the catalogue's `check` over
     /// `b"123456789"`.
     pub fn crc(&self, bytes: &[u8]) -> u8 {
-        self.finish(self.feed(self.init, bytes))
+        self.model().crc(bytes) as u8
     }
 
     /// The lookup table of its register update: `reg = t[reg ^ byte]`, in the reflected
@@ -573,19 +559,7 @@ pub fn checksum(m: &MessageDef, payload: &[u8]) -> Option<u32> {
             let c = run(&H2F, run(&H2F, 0xFF, a), b);
             run(&H2F, c, &[e.data_id_list[usize::from(counter & 0x0F)]]) ^ 0xFF
         }
-        Scheme::Crc8 => {
-            let c = &e.crc8;
-            let (id, k) = c.data_id_bytes.of(e.data_id);
-            let mut r = c.init;
-            if c.data_id_at == DataIdAt::Start {
-                r = c.feed(r, &id[..k]);
-            }
-            r = c.feed(c.feed(r, a), b);
-            if c.data_id_at == DataIdAt::End {
-                r = c.feed(r, &id[..k]);
-            }
-            c.finish(r)
-        }
+        Scheme::Crc8 => e.crc8.model().over(e.data_id, a, b) as u8,
         Scheme::Sum => {
             let (id, k) = e.sum.data_id_bytes.of(e.data_id);
             e.sum.of(&id[..k], a, b)
@@ -864,11 +838,17 @@ mod tests {
             let m = wide(width, poly, init, xor_out, reflect);
             assert_eq!(m.crc(b"123456789"), check, "CRC-{name}");
         }
-        // Width 8 is the CRC-8 of the same parameters.
+        // Width 8 is the CRC-8 of the same parameters, as its lookup table computes it (the
+        // compiled message's fast path: separate code).
         for (poly, init, xor_out, reflect) in [(0x1D, 0xFF, 0xFF, false), (0x07, 0xFF, 0, true)] {
             let w = wide(8, poly, init, xor_out, reflect).crc(b"123456789");
-            let m8 = model(poly as u8, init as u8, xor_out as u8, reflect);
-            assert_eq!(w, u32::from(m8.crc(b"123456789")));
+            let t = model(poly as u8, init as u8, xor_out as u8, reflect).table();
+            let start = if reflect {
+                (init as u8).reverse_bits()
+            } else {
+                init as u8
+            };
+            assert_eq!(w, u32::from(run(&t, start, b"123456789") ^ xor_out as u8));
         }
     }
 

@@ -243,31 +243,19 @@ def check(db, msg: cantools.database.can.Message, payload: bytes) -> bool:
 def crc8(data: bytes, poly: int, init: int, xorout: int) -> int:
     """A bitwise CRC-8 (MSB first): CRC-8 SAE J1850 is (0x1D, 0xFF, 0xFF), CRC-8/AUTOSAR (0x2F,
     0xFF, 0xFF)."""
-    crc = init
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ xorout
+    return crc_bitwise(data, 8, poly, init, xorout, False)
 
 
 def crc8_reflected(data: bytes, poly: int, init: int, xorout: int) -> int:
-    """A bitwise reflected CRC-8 (refin = refout = true), LSB first with the reversed
-    polynomial: the register holds the Rocksoft model's register reflected, so it starts at the
-    reflected ``init`` and needs no reflection at the end."""
-    rev = lambda x: int(f"{x:08b}"[::-1], 2)
-    rpoly, crc = rev(poly), rev(init)
-    for b in data:
-        crc ^= b
-        for _ in range(8):
-            crc = (crc >> 1) ^ rpoly if crc & 1 else crc >> 1
-    return crc ^ xorout
+    """A bitwise reflected CRC-8 (refin = refout = true): :func:`crc_bitwise` reflected."""
+    return crc_bitwise(data, 8, poly, init, xorout, True)
 
 
 def crc_bitwise(data: bytes, width: int, poly: int, init: int, xorout: int, reflect: bool) -> int:
-    """A bitwise CRC of any width of the Rocksoft model; reflected, it runs LSB first with the
-    reversed polynomial (as :func:`crc8_reflected`), so the register starts at the reflected
-    ``init`` and needs no reflection at the end."""
+    """A bitwise CRC of any width of the Rocksoft model (no tables: a formulation independent of
+    the Rust one). Reflected, it runs LSB first with the reversed polynomial: the register holds
+    the model's register reflected, so it starts at the reflected ``init`` and needs no
+    reflection at the end."""
     mask = (1 << width) - 1
     rev = lambda x: int(f"{x:0{width}b}"[::-1], 2)
     if reflect:
