@@ -133,15 +133,38 @@ fn start_recorder(spec: &BusSpec) -> anyhow::Result<Recorder> {
     })
 }
 
+/// Starts a plant or ECU process. With `die_with_parent` it gets SIGTERM when the thread that
+/// started it ends (`PR_SET_PDEATHSIG`): a bench killed or crashed takes its processes down
+/// through their own stop path (the ECU disarms), instead of leaving them on the bus holding
+/// its pipes. Linux ties that signal to the spawning thread, so only children spawned by the
+/// thread that also waits for them ask for it.
 fn spawn(
     kind: &str,
     a: &BenchArgs,
     log: LogFormat,
     out: &Path,
     extra: &[String],
+    die_with_parent: bool,
 ) -> anyhow::Result<Child> {
     let exe = std::env::current_exe()?;
     let mut c = Command::new(exe);
+    if die_with_parent {
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: between fork and exec only async-signal-safe calls: prctl(2), getppid(2).
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut c, move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The bench ended before the signal was asked for: do not run orphaned (an OS
+                // error code, as nothing may allocate here).
+                if libc::getppid() != parent {
+                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                }
+                Ok(())
+            });
+        }
+    }
     let iface = match (kind, &a.plant_iface) {
         ("plant", Some(p)) => p,
         _ => &a.iface,
@@ -204,7 +227,8 @@ fn restart_ecu(
         "--set".into(),
         format!("scenario.duration_s={}", remaining(planned).max(cycle_s)),
     ]);
-    let mut child = spawn("ecu", a, log, &out, &extra)?;
+    // Spawned by a thread that ends before the child does: no parent-death signal (above).
+    let mut child = spawn("ecu", a, log, &out, &extra, false)?;
     wait_ready("restarted ECU", &mut child)?;
     let now = rt::now_ns();
     let t0 = planned.max(now + cycle_ns - (now - start_ns).rem_euclid(cycle_ns));
@@ -321,8 +345,8 @@ pub fn bench(a: BenchArgs, log: LogFormat) -> anyhow::Result<()> {
     if a.require_arming {
         tuning_arg.push("--require-arming".into());
     }
-    let mut plant = spawn("plant", &a, log, &a.out, &[])?;
-    let mut ecu = spawn("ecu", &a, log, &a.out, &tuning_arg)?;
+    let mut plant = spawn("plant", &a, log, &a.out, &[], true)?;
+    let mut ecu = spawn("ecu", &a, log, &a.out, &tuning_arg, true)?;
     // Both load, apply their real-time settings and say READY; then one common start time.
     for (name, child) in [("plant", &mut plant), ("ecu", &mut ecu)] {
         wait_ready(name, child)?;

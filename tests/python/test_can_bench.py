@@ -17,7 +17,7 @@ import time
 
 import cantools
 import pytest
-from conftest import communicate, host_now, run
+from conftest import communicate, descendants, host_now, run, wait
 
 IFACE = os.environ.get("BSG_HIL_VCAN", "")
 
@@ -240,3 +240,44 @@ def test_a_signal_gives_the_safe_state_a_final_report_and_exit_0(bsg_hil, root, 
     assert rep["node"]["stats"]["frames_sent"] > 0
     # The way out: the disarm sequence ran on the ECU's grid.
     assert rep["deactivation_cycles"] == 3
+
+
+@pytest.mark.bus
+def test_a_killed_bench_takes_its_plant_and_ecu_down_through_their_stop_path(bsg_hil, root, bus):
+    """SIGKILL of the bench (a crash of the tool that started them): its plant and ECU get
+    SIGTERM (their parent-death signal) and take their own way out, the ECU's disarm sequence
+    included, instead of running on the bus until the scenario's end (300 s here) with nobody to
+    stop them."""
+    out = root / "target" / "can-tests" / "bench-killed"
+    shutil.rmtree(out, ignore_errors=True)
+    p = subprocess.Popen(
+        [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", bus, "--out", str(out),
+         "--set", "scenario.duration_s=300"],
+        cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+    trace = out / "ecu-trace.csv"
+    deadline = host_now() + 120
+    while host_now() < deadline and (not trace.exists() or len(trace.read_text().splitlines()) < 200):
+        time.sleep(0.1)
+    children = descendants(p.pid)
+    assert len(children) == 2, children  # the plant and the ECU, running
+    p.kill()
+    assert wait(p, 60) == -signal.SIGKILL
+    def alive(pid):  # a zombie has ended (its reaper may be slow to collect it)
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = host_now() + 60
+    while host_now() < deadline and any(alive(c) for c in children):
+        time.sleep(0.1)
+    left = [c for c in children if alive(c)]
+    for c in left:
+        os.kill(c, signal.SIGKILL)
+    assert not left, "the plant or the ECU outlived the bench"
+    ecu = json.loads((out / "ecu-report.json").read_text())
+    plant = json.loads((out / "plant-report.json").read_text())
+    assert ecu["exit"] == "signal" and plant["exit"] == "signal"
+    assert ecu["deactivation_cycles"] == 3  # envelope.disarm_cycles, its default

@@ -22,7 +22,7 @@ import sys
 
 import cantools
 import pytest
-from conftest import communicate, run, wait
+from conftest import communicate, kill_tree, read_line, run, stop_and_read, wait
 
 IFACE_A = os.environ.get("BSG_HIL_VCAN", "")
 IFACE_B = "vcan1"
@@ -53,23 +53,31 @@ def run_scenario(bsg_hil, root, name, bench_args=(), secoc=False):
     if scenario is None:
         scenario = out / "none.toml"
         scenario.write_text("")
+    # The gateway's --duration-s is guest time, which runs ahead of the host's (conftest): a run
+    # takes some 500 guest seconds. It only bounds a gateway left behind; SIGINT ends it.
     gw = subprocess.Popen(
         [sys.executable, "-m", "bsghil_tools.gateway", "--a", IFACE_A, "--b", IFACE_B, "--dbc", dbc,
-         "--scenario", str(scenario), "--log", str(out / "faults.jsonl"), "--duration-s", "600",
+         "--scenario", str(scenario), "--log", str(out / "faults.jsonl"), "--duration-s", "3600",
          "--summary", str(out / "gateway.json")],
         cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
-    bench = run(
-        [str(bsg_hil), "bench", config, "--iface", IFACE_A, "--plant-iface", IFACE_B,
-         "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", *bench_args],
-        cwd=root, capture_output=True, text=True, timeout=600,
-    )
-    gw.send_signal(signal.SIGINT)
-    wait(gw, 30)
+    try:
+        assert read_line(gw, 300).strip() == "READY", stop_and_read(gw)
+        bench = run(
+            [str(bsg_hil), "bench", config, "--iface", IFACE_A, "--plant-iface", IFACE_B,
+             "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", *bench_args],
+            cwd=root, capture_output=True, text=True, timeout=600,
+        )
+        gw.send_signal(signal.SIGINT)
+        wait(gw, 30)
+    finally:
+        # Never a gateway left forwarding into the next scenario's run.
+        if gw.poll() is None:
+            kill_tree(gw)
+            wait(gw, 60)
     assert bench.returncode == 0, bench.stdout + bench.stderr
     # A gateway that failed mid-run voids the run: its faults did not all happen.
-    assert gw.returncode == 0, gw.stderr.read()
+    assert gw.returncode == 0, stop_and_read(gw)
     faults = [json.loads(l) for l in (out / "faults.jsonl").read_text().splitlines()]
     plant = json.loads((out / "plant-report.json").read_text())
     ecu_report = out / "ecu-report.json"
@@ -466,8 +474,8 @@ def test_replay_of_a_recorded_failure_reproduces_it(bsg_hil, root, runs):
         [sys.executable, "-m", "bsghil_tools.replay", str(orig["out"] / "candump.log"), "--iface", IFACE_A,
          "--from-iface", IFACE_A, "--to", "ECU", "--start-from-stdin"],
         cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert ecu.stdout.readline().strip() == "READY"
-    assert rep.stdout.readline().strip() == "READY"
+    assert read_line(ecu, 300).strip() == "READY"
+    assert read_line(rep, 300).strip() == "READY", stop_and_read(rep)
     import time
     start_ns = time.monotonic_ns() + 200_000_000
     for p in (ecu, rep):

@@ -14,7 +14,7 @@ import time
 import uuid
 
 import pytest
-from conftest import communicate, host_now, run, wait
+from conftest import communicate, host_now, read_line, run, stop_and_read, wait
 
 DBC_HZ = {"ECU_TorqueReq": 1000, "ECU_EngineCmd": 100, "INV_Status": 1000, "ENG_Status": 100,
           "VEH_Status": 50, "DRV_Input": 50, "INV_Power": 100}
@@ -216,9 +216,9 @@ what it received but for the frames after its loop ended (at most 2)."""
     gw = subprocess.Popen(
         [sys.executable, "-m", "bsghil_tools.gateway", "--a", iface, "--b", "vcan1", "--dbc", "dbc/bsg_p0.dbc",
          "--scenario", "tests/faults/burst-drop-speed.toml", "--log", str(out / "faults.jsonl"),
-         "--duration-s", "600", "--summary", str(out / "gateway.json")],
+         "--duration-s", "3600", "--summary", str(out / "gateway.json")],
         cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert gw.stdout.readline().strip() == "READY", gw.stderr.read()
+    assert read_line(gw, 300).strip() == "READY", stop_and_read(gw)
     bench = subprocess.Popen(
         [str(bsg_hil), "bench", "config/engine-start.toml", "--iface", iface, "--plant-iface", "vcan1",
          "--out", str(out), "--set", "bus.ecu_phase_s=0.0005", "--set", "scenario.duration_s=4"],
