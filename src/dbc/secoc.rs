@@ -503,6 +503,38 @@ mod tests {
     }
 
     #[test]
+    fn a_wide_checksum_written_after_the_mac_leaves_it_valid_and_nothing_else_does() {
+        // A CRC-16 in bytes 1 and 2, written after signing (the E2E checksum covers the MAC):
+        // both of its bytes are out of the MAC's input, and only they.
+        let a = Authenticator::new(
+            Key::from_bytes([7; 16]),
+            Layout {
+                zero_bytes: Some((1, 2)),
+                ..layout()
+            },
+        );
+        let mut f = [0x12, 0, 0, 0x78, 0, 0, 0, 0];
+        a.sign(&mut f, 1000);
+        assert!(a.verify_with(&f, 1000));
+        for (i, byte) in [(1, 0xA5), (2, 0x5A)] {
+            let mut g = f;
+            g[i] = byte;
+            assert!(a.verify_with(&g, 1000), "checksum byte {i}");
+        }
+        for i in [0, 3] {
+            let mut g = f;
+            g[i] ^= 1;
+            assert!(!a.verify_with(&g, 1000), "data byte {i}");
+        }
+        // And the check refuses a checksum that runs into the freshness value.
+        let into_fv = Layout {
+            zero_bytes: Some((3, 2)),
+            ..layout()
+        };
+        assert!(into_fv.check(8).is_err());
+    }
+
+    #[test]
     fn key_files_must_be_private_and_exact() {
         use std::os::unix::fs::PermissionsExt;
         let dir = std::env::temp_dir().join(format!("bsg-hil-key-{}", std::process::id()));
