@@ -184,3 +184,34 @@ def test_a_negated_sum_makes_the_frames_bytes_sum_to_zero(bsg_hil, root):
                        cwd=root, capture_output=True, text=True, check=True)
     frame = bytes.fromhex(p.stdout.strip().split("#")[1])
     assert (8 + 0x12 + 0x34 + sum(frame)) % 256 == 0, frame.hex()
+
+
+@pytest.mark.parametrize("name", ["P1", "P2", "P5"])
+def test_autosar_profiles_as_encoded_pass_the_autosar_e2e_packages_check(bsg_hil, root, name):
+    """Profiles 1, 2 and 5 as `bsg-hil dbc encode` writes them pass the check of the
+    `autosar-e2e` package (ZF's C implementation of the AUTOSAR E2E library: a third one, not
+    written here), and a frame with one data bit flipped does not. The test DBC's messages put
+    the header where the profiles' defaults do (CRC at byte 0; P1/P2's counter in byte 1's low
+    nibble, P5's in byte 2), so the package's default offsets apply."""
+    import importlib
+    # The package's import name is `e2e`, as this module's bsghil_tools.e2e: by full name.
+    p01, p02, p05 = (importlib.import_module(f"e2e.p0{k}") for k in (1, 2, 5))
+    spec = SCHEMES[name]
+    if name == "P1":
+        check = lambda f: p01.e2e_p01_check(bytearray(f), spec["data_id"],  # noqa: E731
+                                            data_id_mode=p01.E2E_P01_DATAID_ALT)
+    elif name == "P2":
+        check = lambda f: p02.e2e_p02_check(f, bytes(spec["data_id_list"]), length=len(f))  # noqa: E731
+    else:
+        check = lambda f: p05.e2e_p05_check(f, spec["data_id"])  # noqa: E731
+    rng = random.Random("autosar-e2e " + name)
+    for _ in range(25):
+        counter = rng.randrange(15 if name == "P1" else 16 if name == "P2" else 256)
+        p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, name, f"A={rng.randint(-3000, 3000)}",
+                            f"B={rng.randint(0, 60000)}", f"Cnt={counter}"],
+                           cwd=root, capture_output=True, text=True, check=True)
+        frame = bytes.fromhex(p.stdout.strip().split("#")[1])
+        assert check(frame), (name, frame.hex())
+        bad = bytearray(frame)
+        bad[3] ^= 0x10  # signal A's high byte
+        assert not check(bytes(bad)), (name, bad.hex())
