@@ -58,6 +58,7 @@ fn cfg(scheme: Scheme) -> E2eConfig {
         reflect: None,
         data_id_bytes: None,
         data_id_at: None,
+        data_id_nibble_bit: None,
     }
 }
 
@@ -91,6 +92,78 @@ fn autosar_profile_1_reference_frames_in_every_data_id_mode() {
         assert_eq!(protect(&d, 0, nib)[..2], c0, "{mode:?} counter 0");
         assert_eq!(protect(&d, 1, nib)[..2], c1, "{mode:?} counter 1");
     }
+}
+
+/// Profile 1's nibble mode: the bench writes the data ID's nibble itself (a DBC need not name
+/// it, and a role could not know it), and a frame whose nibble is another data ID's is refused
+/// though its CRC, which covers the nibble as data, is right.
+#[test]
+fn profile_1_nibble_mode_writes_and_checks_the_data_ids_nibble() {
+    for bit in [None, Some(12)] {
+        let d = db(E2eConfig {
+            data_id: Some(0x123),
+            data_id_mode: Some(DataIdMode::Nibble),
+            data_id_nibble_bit: bit,
+            ..cfg(Scheme::AutosarP1)
+        });
+        let m = &d.messages[0];
+        // The reference frames of the test above, the nibble not given by the caller.
+        assert_eq!(protect(&d, 0, 0)[..2], [0x2A, 0x10]);
+        assert_eq!(protect(&d, 1, 0xF)[..2], [0x77, 0x11]);
+        let good = protect(&d, 1, 0);
+        let layout = bsg_hil::dbc::layout::Layout::new(m);
+        assert!(e2e::crc_ok(m, &good) && layout.crc_ok(m, &good));
+        let mut other = good;
+        other[1] = (other[1] & 0x0F) | 0x20;
+        other[0] = e2e::checksum(m, &other).unwrap() as u8;
+        assert!(!e2e::crc_ok(m, &other) && !layout.crc_ok(m, &other));
+    }
+    // Elsewhere in the frame: in byte 7's low nibble, over no signal of its own.
+    let dbc = DBC.replace(
+        " SG_ D7 : 56|8@1+ (1,0) [0|255] \"\" B\n",
+        " SG_ D7 : 60|4@1+ (1,0) [0|15] \"\" B\n",
+    );
+    let mut d = Database::from_bytes(Path::new("p.dbc"), dbc.as_bytes()).unwrap();
+    d.apply_e2e(&BTreeMap::from([(
+        "P".to_string(),
+        E2eConfig {
+            data_id: Some(0x0B01),
+            data_id_mode: Some(DataIdMode::Nibble),
+            data_id_nibble_bit: Some(56),
+            ..cfg(Scheme::AutosarP1)
+        },
+    )]))
+    .unwrap();
+    let d7 = |d: &Database| {
+        d.messages[0]
+            .signals
+            .iter()
+            .find(|s| s.name == "D7")
+            .unwrap()
+            .e2e
+    };
+    assert_eq!(d7(&d), bsg_hil::dbc::E2eRole::None);
+    let mut f = [0u8; 8];
+    e2e::protect(&d.messages[0], &mut f, 3);
+    assert_eq!((f[7] & 0x0F, f[1] & 0x0F), (0xB, 3));
+    assert!(e2e::crc_ok(&d.messages[0], &f));
+    // A 4-bit signal exactly there names the nibble: it is E2E's, and no role may bind it.
+    let dbc = DBC.replace(
+        " SG_ D7 : 56|8@1+ (1,0) [0|255] \"\" B\n",
+        " SG_ D7 : 56|4@1+ (1,0) [0|15] \"\" B\n",
+    );
+    let mut d = Database::from_bytes(Path::new("p.dbc"), dbc.as_bytes()).unwrap();
+    d.apply_e2e(&BTreeMap::from([(
+        "P".to_string(),
+        E2eConfig {
+            data_id: Some(0x0B01),
+            data_id_mode: Some(DataIdMode::Nibble),
+            data_id_nibble_bit: Some(56),
+            ..cfg(Scheme::AutosarP1)
+        },
+    )]))
+    .unwrap();
+    assert_eq!(d7(&d), bsg_hil::dbc::E2eRole::DataIdNibble);
 }
 
 #[test]
@@ -223,6 +296,43 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
     for (c, key) in [
         (cfg(Scheme::AutosarP1), "bus.e2e.P.data_id"),
         (cfg(Scheme::AutosarP2), "bus.e2e.P.data_id_list"),
+        // The nibble's place: only in nibble mode, on a nibble boundary, not over a signal.
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                data_id_mode: Some(DataIdMode::Alt),
+                data_id_nibble_bit: Some(12),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id_nibble_bit",
+        ),
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                data_id_mode: Some(DataIdMode::Nibble),
+                data_id_nibble_bit: Some(14),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id_nibble_bit",
+        ),
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                data_id_mode: Some(DataIdMode::Nibble),
+                data_id_nibble_bit: Some(20),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id_nibble_bit",
+        ),
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                data_id_mode: Some(DataIdMode::Nibble),
+                data_id_nibble_bit: Some(64),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id_nibble_bit",
+        ),
         (
             E2eConfig {
                 checksum: Some("Nope".into()),

@@ -238,6 +238,7 @@ fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
             let role = match (s.e2e, s.mux) {
                 (E2eRole::Counter, _) => " [E2E counter]".to_string(),
                 (E2eRole::Crc, _) => " [E2E checksum]".to_string(),
+                (E2eRole::DataIdNibble, _) => " [E2E data ID nibble]".to_string(),
                 (_, Mux::Switch) => " [multiplexor]".to_string(),
                 (_, Mux::When(v)) => format!(" [mux = {v}]"),
                 _ => String::new(),

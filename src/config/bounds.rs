@@ -398,6 +398,12 @@ pub const BOUNDS: &[Bound] = &[
     ),
     b("bus.e2e.*.data_id", 0.0, 65_535.0, "a 16-bit data ID"),
     b("bus.e2e.*.data_id_list[*]", 0.0, 255.0, "a byte"),
+    b(
+        "bus.e2e.*.data_id_nibble_bit",
+        0.0,
+        508.0,
+        "a bit position in a CAN FD frame",
+    ),
     b("bus.e2e.*.max_delta", 1.0, 255.0, "a counter jump"),
     b(
         "bus.roles.*.scale",

@@ -405,6 +405,8 @@ pub struct E2eSpec {
     pub sum: ByteSum,
     /// Schemes `crc16`, `crc32` and `autosar-p5`: the CRC's parameters.
     pub crc: CrcModel,
+    /// Profile 1's nibble mode: the first bit of the data ID's nibble in the frame.
+    pub nibble_bit: Option<u32>,
 }
 
 impl Default for E2eSpec {
@@ -421,6 +423,7 @@ impl Default for E2eSpec {
             crc8: Crc8Model::default(),
             sum: ByteSum::default(),
             crc: CrcModel::default(),
+            nibble_bit: None,
         }
     }
 }
@@ -470,6 +473,11 @@ pub struct E2eConfig {
     /// `crc8`, `crc16`, `crc32`: the data ID before or after the data (default `start`).
     #[serde(default)]
     pub data_id_at: Option<DataIdAt>,
+    /// `autosar-p1` with `data_id_mode = "nibble"`: the first of the 4 bits (Intel numbering:
+    /// bit k of byte b is 8 b + k) that carry the data ID's high byte's low nibble (default 12,
+    /// byte 1's high nibble: AUTOSAR's DataIDNibbleOffset).
+    #[serde(default)]
+    pub data_id_nibble_bit: Option<u32>,
     /// Covered bytes `[from, to)` (default: every byte but the checksum's).
     #[serde(default)]
     pub bytes: Option<[usize; 2]>,
@@ -602,18 +610,51 @@ pub fn protect(m: &MessageDef, payload: &mut [u8], counter: u8) {
     }
 }
 
-/// Writes the counter (modulo its modulus) into a frame of `m`, if it has one.
+/// Writes the counter (modulo its modulus) into a frame of `m`, if it has one, and in profile
+/// 1's nibble mode the data ID's nibble: the header a checksum then covers.
 pub fn write_counter(m: &MessageDef, payload: &mut [u8], counter: u8) {
     if let Some(ci) = m.counter {
         let c = u16::from(counter) % counter_modulus(m);
         super::codec::insert_raw(&m.signals[ci], u64::from(c), payload, m.size);
     }
+    write_nibble(m, payload);
+}
+
+/// The nibble profile 1's nibble mode sends: the data ID's high byte's low nibble.
+fn id_nibble(m: &MessageDef) -> u8 {
+    ((m.e2e.data_id >> 8) & 0x0F) as u8
+}
+
+/// Profile 1's nibble mode: the data ID's nibble into its 4 bits of the frame (validation puts
+/// them on a nibble boundary inside the frame, clear of every other signal).
+#[inline]
+pub fn write_nibble(m: &MessageDef, payload: &mut [u8]) {
+    if let Some(bit) = m.e2e.nibble_bit {
+        let shift = bit % 8;
+        if let Some(b) = payload.get_mut((bit / 8) as usize) {
+            *b = (*b & !(0x0F << shift)) | (id_nibble(m) << shift);
+        }
+    }
+}
+
+/// Whether a frame carries its data ID's nibble (true but in profile 1's nibble mode): the CRC
+/// covers the nibble, so a frame of another data ID's high nibble would pass it.
+#[inline]
+pub fn nibble_ok(m: &MessageDef, payload: &[u8]) -> bool {
+    m.e2e.nibble_bit.is_none_or(|bit| {
+        payload
+            .get((bit / 8) as usize)
+            .is_some_and(|b| (b >> (bit % 8)) & 0x0F == id_nibble(m))
+    })
 }
 
 /// Checks the checksum of a received frame (true for a message without one).
 pub fn crc_ok(m: &MessageDef, payload: &[u8]) -> bool {
     if payload.len() < m.size {
         return !m.e2e.scheme.has_checksum();
+    }
+    if !nibble_ok(m, payload) {
+        return false;
     }
     match (checksum(m, payload), carried_checksum(m, payload)) {
         (Some(c), Some(carried)) => c == carried,

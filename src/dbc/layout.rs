@@ -299,7 +299,8 @@ impl Layout {
     pub fn crc_ok(&self, m: &MessageDef, payload: &[u8]) -> bool {
         match &self.crc {
             Some(c) if payload.len() >= self.size => {
-                self.checksum(m, payload) == Some(u32::from(payload[c.byte]))
+                e2e::nibble_ok(m, payload)
+                    && self.checksum(m, payload) == Some(u32::from(payload[c.byte]))
             }
             _ => e2e::crc_ok(m, payload),
         }

@@ -112,6 +112,8 @@ pub enum E2eRole {
     Counter,
     /// CRC-8 SAE J1850 over data ID and payload.
     Crc,
+    /// Profile 1's nibble mode: the 4-bit signal that carries the data ID's nibble.
+    DataIdNibble,
 }
 
 /// One signal, compiled.
@@ -1276,6 +1278,12 @@ impl Database {
                     return Err((key("max_delta"), "must be at least 1".into()));
                 }
             }
+            let nibble_bit = (c.scheme == Scheme::AutosarP1
+                && c.data_id_mode == Some(e2e::DataIdMode::Nibble))
+            .then(|| c.data_id_nibble_bit.unwrap_or(12));
+            if let Some(bit) = nibble_bit {
+                nibble_place(m, bit).map_err(|w| (key("data_id_nibble_bit"), w))?;
+            }
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
                 if s.e2e != E2eRole::None {
@@ -1287,6 +1295,21 @@ impl Database {
             }
             if let Some(i) = crc {
                 m.signals[i].e2e = E2eRole::Crc;
+            }
+            if let Some(bit) = nibble_bit {
+                for s in &mut m.signals {
+                    if codec::bit_positions(
+                        s.start_bit.into(),
+                        s.size.into(),
+                        s.little_endian,
+                        m.size,
+                    )
+                    .is_some_and(|at| {
+                        at.len() == 4 && at.contains(&((bit / 8) as u16, (bit % 8) as u8))
+                    }) {
+                        s.e2e = E2eRole::DataIdNibble;
+                    }
+                }
             }
             m.counter = counter;
             m.crc = crc;
@@ -1302,10 +1325,43 @@ impl Database {
                 crc8,
                 sum,
                 crc: wide,
+                nibble_bit,
             };
         }
         Ok(())
     }
+}
+
+/// Where profile 1's nibble mode may put the data ID's nibble in message `m`: 4 bits on a
+/// nibble boundary inside the frame, none of them another signal's but for a 4-bit signal
+/// exactly there (a DBC that names the nibble); the reason if not.
+fn nibble_place(m: &MessageDef, bit: u32) -> Result<(), String> {
+    if bit % 4 != 0 || bit + 4 > 8 * m.size as u32 {
+        return Err(format!(
+            "bit {bit}: the nibble's 4 bits start on a multiple of 4 inside the {}-byte frame \
+             (AUTOSAR's default is 12: byte 1's high nibble)",
+            m.size
+        ));
+    }
+    let (byte, lo) = ((bit / 8) as u16, (bit % 8) as u8);
+    let mine = |&(b, k): &(u16, u8)| b == byte && (lo..lo + 4).contains(&k);
+    for s in &m.signals {
+        let Some(at) =
+            codec::bit_positions(s.start_bit.into(), s.size.into(), s.little_endian, m.size)
+        else {
+            continue;
+        };
+        let shared = at.iter().filter(|p| mine(p)).count();
+        if shared > 0 && !(shared == 4 && at.len() == 4) {
+            return Err(format!(
+                "bits {bit}..{} hold signal {}'s: the data ID's nibble needs them to itself (or \
+                 a 4-bit signal exactly there)",
+                bit + 3,
+                s.name
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The parameters of schemes `crc8`, `crc16`, `crc32` and `sum` from a `[bus.e2e.<Message>]`
@@ -1339,6 +1395,12 @@ fn checksum_models(
             "the CRC schemes, profiles 1 and 5 and `sum` (profile 2 takes a `data_id_list`)",
         ),
         ("data_id_mode", c.data_id_mode.is_some(), p1, "`autosar-p1`"),
+        (
+            "data_id_nibble_bit",
+            c.data_id_nibble_bit.is_some(),
+            p1 && c.data_id_mode == Some(e2e::DataIdMode::Nibble),
+            "`autosar-p1` with `data_id_mode = \"nibble\"`",
+        ),
         (
             "data_id_list",
             c.data_id_list.is_some(),

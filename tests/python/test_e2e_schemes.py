@@ -19,6 +19,7 @@ SCHEMES = {
     "J_Crc": dict(scheme="crc8-sae-j1850", data_id=0x1234, chk="Crc"),
     "A_Crc": dict(scheme="crc8-autosar", data_id=0xBEEF, chk="Crc"),
     "P1": dict(scheme="autosar-p1", data_id=0x123, data_id_mode="alt", chk="Crc"),
+    "P1N": dict(scheme="autosar-p1", data_id=0x0A5C, data_id_mode="nibble", chk="Crc"),
     "P2": dict(scheme="autosar-p2", data_id_list=[0x86, 0x12, 0x34, 0x56, 0x78, 0x9A, 0xBC, 0xDE, 0xF0, 0x0F, 0x1E,
                                                   0x2D, 0x3C, 0x4B, 0x5A, 0x69], chk="Crc"),
     "M_Moto": dict(scheme="xor", covered=(1, 8), chk="Chks"),
@@ -186,9 +187,10 @@ def test_a_negated_sum_makes_the_frames_bytes_sum_to_zero(bsg_hil, root):
     assert (8 + 0x12 + 0x34 + sum(frame)) % 256 == 0, frame.hex()
 
 
-@pytest.mark.parametrize("name", ["P1", "P2", "P5"])
+@pytest.mark.parametrize("name", ["P1", "P1N", "P2", "P5"])
 def test_autosar_profiles_as_encoded_pass_the_autosar_e2e_packages_check(bsg_hil, root, name):
-    """Profiles 1, 2 and 5 as `bsg-hil dbc encode` writes them pass the check of the
+    """Profiles 1 (in alt and nibble data ID modes), 2 and 5 as `bsg-hil dbc encode` writes them
+    pass the check of the
     `autosar-e2e` package (ZF's C implementation of the AUTOSAR E2E library: a third one, not
     written here), and a frame with one data bit flipped does not. The test DBC's messages put
     the header where the profiles' defaults do (CRC at byte 0; P1/P2's counter in byte 1's low
@@ -197,16 +199,16 @@ def test_autosar_profiles_as_encoded_pass_the_autosar_e2e_packages_check(bsg_hil
     # The package's import name is `e2e`, as this module's bsghil_tools.e2e: by full name.
     p01, p02, p05 = (importlib.import_module(f"e2e.p0{k}") for k in (1, 2, 5))
     spec = SCHEMES[name]
-    if name == "P1":
-        check = lambda f: p01.e2e_p01_check(bytearray(f), spec["data_id"],  # noqa: E731
-                                            data_id_mode=p01.E2E_P01_DATAID_ALT)
+    if name in ("P1", "P1N"):
+        mode = p01.E2E_P01_DATAID_ALT if name == "P1" else p01.E2E_P01_DATAID_NIBBLE
+        check = lambda f: p01.e2e_p01_check(bytearray(f), spec["data_id"], data_id_mode=mode)  # noqa: E731
     elif name == "P2":
         check = lambda f: p02.e2e_p02_check(f, bytes(spec["data_id_list"]), length=len(f))  # noqa: E731
     else:
         check = lambda f: p05.e2e_p05_check(f, spec["data_id"])  # noqa: E731
     rng = random.Random("autosar-e2e " + name)
     for _ in range(25):
-        counter = rng.randrange(15 if name == "P1" else 16 if name == "P2" else 256)
+        counter = rng.randrange(15 if name in ("P1", "P1N") else 16 if name == "P2" else 256)
         p = subprocess.run([str(bsg_hil), "dbc", "encode", "--config", CFG, name, f"A={rng.randint(-3000, 3000)}",
                             f"B={rng.randint(0, 60000)}", f"Cnt={counter}"],
                            cwd=root, capture_output=True, text=True, check=True)
@@ -215,3 +217,19 @@ def test_autosar_profiles_as_encoded_pass_the_autosar_e2e_packages_check(bsg_hil
         bad = bytearray(frame)
         bad[3] ^= 0x10  # signal A's high byte
         assert not check(bytes(bad)), (name, bad.hex())
+        if name == "P1N":
+            # The nibble mode's data ID nibble, written by bsg-hil where AUTOSAR puts it; and
+            # profile 11 in nibble mode is the same frame.
+            assert frame[1] >> 4 == 0xA, frame.hex()
+            p11 = importlib.import_module("e2e.p11")
+            assert p11.e2e_p11_check(bytearray(frame), spec["data_id"], data_id_mode=p11.E2E_P11_DATAID_NIBBLE)
+            # Another data ID's nibble under a CRC made right for it: refused by both.
+            wrong = bytearray(frame)
+            wrong[1] ^= 0x30
+            wrong[0] = e2e.scheme_checksum("autosar-p1", bytes(wrong), 0, counter=counter, data_id=spec["data_id"],
+                                           data_id_mode="nibble")
+            assert not p11.e2e_p11_check(bytearray(wrong), spec["data_id"], data_id_mode=p11.E2E_P11_DATAID_NIBBLE)
+            ident = p.stdout.strip().split("#")[0]
+            out = subprocess.run([str(bsg_hil), "dbc", "decode", "--config", CFG, f"{ident}#{frame.hex()}",
+                                  f"{ident}#{wrong.hex()}"], cwd=root, capture_output=True, text=True, check=True)
+            assert [json.loads(l)["e2e_crc_ok"] for l in out.stdout.splitlines()] == [True, False], out.stdout

@@ -46,6 +46,8 @@ class E2eSpec:
     # crc_byte) and the scheme's CRC width (crc16, crc32, autosar-p5).
     crc_bits: tuple = ()
     width: int = 8
+    # Profile 1's nibble mode: the first bit of the data ID's nibble in the frame (else None).
+    nibble_bit: int | None = None
 
     @property
     def modulus(self) -> int:
@@ -123,8 +125,8 @@ CRC_MODELS = ("crc8", "crc16", "crc32")
 # The keys of the parametrised schemes, and which take each.
 MODEL_KEYS = {"poly": CRC_MODELS, "reflect": CRC_MODELS, "data_id_at": CRC_MODELS, "xor_out": CRC_MODELS + ("sum",),
               "data_id_bytes": CRC_MODELS + ("sum",), "negate": ("sum",)}
-CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "init", "bytes",
-               "max_delta"} | set(MODEL_KEYS)
+CONFIG_KEYS = {"scheme", "counter", "checksum", "data_id", "data_id_mode", "data_id_list", "data_id_nibble_bit",
+               "init", "bytes", "max_delta"} | set(MODEL_KEYS)
 
 
 class ConfigError(ValueError):
@@ -170,6 +172,9 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
             raise ConfigError(f"{where}: key {key!r}: only scheme {', '.join(MODEL_KEYS[key])} takes it")
     if scheme in CRC_MODELS and "poly" not in table:
         raise ConfigError(f"{where}: key 'poly': scheme {scheme} needs its polynomial")
+    nibble = scheme == "autosar-p1" and table.get("data_id_mode") == "nibble"
+    if "data_id_nibble_bit" in table and not nibble:
+        raise ConfigError(f"{where}: key 'data_id_nibble_bit': only autosar-p1 with data_id_mode = \"nibble\" takes it")
     covered = table.get("bytes")
     return E2eSpec(
         data_id=int(table.get("data_id", 0)),
@@ -190,6 +195,7 @@ def spec_from_config(msg: cantools.database.can.Message, table: dict, where: str
         negate=bool(table.get("negate", False)),
         crc_bits=tuple(signal_bits(crc)) if crc is not None else (),
         width=width,
+        nibble_bit=int(table.get("data_id_nibble_bit", 12)) if nibble else None,
     )
 
 
@@ -210,7 +216,10 @@ def read_crc(spec: E2eSpec, payload) -> int:
 
 
 def write_crc(spec: E2eSpec, data: bytearray) -> bytearray:
-    """Fills in the checksum ``spec``'s scheme asks of ``data`` (in place)."""
+    """Fills in the checksum ``spec``'s scheme asks of ``data`` (in place), after the data ID's
+    nibble in profile 1's nibble mode (the CRC covers it)."""
+    if spec.nibble_bit is not None:
+        set_bits(data, range(spec.nibble_bit, spec.nibble_bit + 4), (spec.data_id >> 8) & 0x0F)
     c = frame_crc(spec, bytes(data))
     if spec.crc_bits:
         return set_bits(data, spec.crc_bits, c)
