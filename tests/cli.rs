@@ -540,6 +540,11 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "off = 0, standby = 2, torque = 5",
             "needs a code for `fault-reset`",
         ),
+        // The DBC's VAL_ table names every mode the inverter has: 1 is none of them.
+        (
+            "off = 1, standby = 2, torque = 5, fault-reset = 7",
+            "code 1 is not in MCU_ModeReq's value table (VAL_: 0 Off, 2 Standby",
+        ),
     ] {
         fails_with_2(
             &["sim", cfg, "--set", &mode(map)],
@@ -567,6 +572,11 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "the inverter's roles are in",
             "acme_bsg48_mcu.dbc",
         ],
+    );
+    // Arming that could never succeed: 20 cycles of 10 ms do not fit in 0.1 s.
+    fails_with_2(
+        &["sim", cfg, "--set", "arming.timeout_s=0.1"],
+        &[cfg, "arming.timeout_s", "arming could never succeed"],
     );
     // The bench checks it all before it starts anything (no bus needed to be refused).
     fails_with_2(

@@ -420,6 +420,15 @@ fn dbc_the_bench_would_misread_is_refused_with_the_line() {
         &attrs(int_defs, "BA_ \"GenMsgCycleTime\" BO_ 1 1000000000;"),
         "test.dbc:10: GenMsgCycleTime of message M is 1000000000 ms, over",
     );
+    // An INT attribute with a fraction: CANoe and cantools read another cycle than 10.5 ms.
+    expect_invalid(
+        &attrs(int_defs, "BA_ \"GenMsgCycleTime\" BO_ 1 10.5;"),
+        "test.dbc:10: GenMsgCycleTime of message M is 10.5 ms, not a whole number",
+    );
+    // Defined FLOAT, a fraction is what it says.
+    let float_defs = "BA_DEF_ BO_ \"GenMsgCycleTime\" FLOAT 0 65535;";
+    let d = load_text(attrs(float_defs, "BA_ \"GenMsgCycleTime\" BO_ 1 10.5;").as_bytes()).unwrap();
+    assert_eq!(d.messages[0].cycle_s, Some(0.0105));
     // A default applies to every message: the error names the default's line.
     expect_invalid(
         &attrs(int_defs, "BA_DEF_DEF_ \"GenMsgTimeoutTime\" -1;"),
@@ -732,5 +741,33 @@ fn a_second_sender_is_detected_at_the_second_frame_and_answered_as_configured() 
             mon.counts(mi).intrusion_second_sender
         ),
         (1, 0)
+    );
+}
+
+/// Of several merged DBCs, a clash names the file and line that defined the message first, not
+/// the first file of the list.
+#[test]
+fn a_clash_between_merged_files_names_the_file_that_defined_it_first() {
+    let head = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\n";
+    let load = |name: &str, body: &str| {
+        Database::from_bytes(Path::new(name), format!("{head}{body}").as_bytes()).unwrap()
+    };
+    let mut d = load("bench.dbc", "BO_ 1 M: 8 A\n");
+    d.merge(load("vendor.dbc", "\nBO_ 2 V: 8 A\n")).unwrap();
+    let e = d
+        .merge(load("copy.dbc", "BO_ 2 W: 8 A\n"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("copy.dbc:5: message W: ID 0x2 is also defined in vendor.dbc:6 (message V)"),
+        "{e}"
+    );
+    let e = d
+        .merge(load("copy.dbc", "BO_ 3 V: 8 A\n"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("message name V is also defined in vendor.dbc:6"),
+        "{e}"
     );
 }

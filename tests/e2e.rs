@@ -333,6 +333,42 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
             },
             "bus.e2e.P.data_id_nibble_bit",
         ),
+        // On the counter: a 4-bit signal exactly there, but the scheme's own.
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                data_id_mode: Some(DataIdMode::Nibble),
+                data_id_nibble_bit: Some(8),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id_nibble_bit",
+        ),
+        // Nibble mode carries 12 bits of data ID: 0x1123 would be sent as 0x0123.
+        (
+            E2eConfig {
+                data_id: Some(0x1123),
+                data_id_mode: Some(DataIdMode::Nibble),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.data_id",
+        ),
+        // A tolerated jump that leaves none to detect: profile 1's counter has 15 values.
+        (
+            E2eConfig {
+                data_id: Some(0x123),
+                max_delta: Some(14),
+                ..cfg(Scheme::AutosarP1)
+            },
+            "bus.e2e.P.max_delta",
+        ),
+        (
+            E2eConfig {
+                max_delta: Some(15),
+                checksum: None,
+                ..cfg(Scheme::Counter)
+            },
+            "bus.e2e.P.max_delta",
+        ),
         (
             E2eConfig {
                 checksum: Some("Nope".into()),
@@ -448,6 +484,24 @@ fn bad_e2e_configurations_are_refused_naming_the_key() {
         .apply_e2e(&BTreeMap::from([("Q".to_string(), cfg(Scheme::Xor))]))
         .unwrap_err();
     assert_eq!(err.0, "bus.e2e.Q");
+    // The largest tolerated jumps that leave one to detect are accepted.
+    for c in [
+        E2eConfig {
+            data_id: Some(0x0FFF),
+            data_id_mode: Some(DataIdMode::Nibble),
+            max_delta: Some(13),
+            ..cfg(Scheme::AutosarP1)
+        },
+        E2eConfig {
+            max_delta: Some(14),
+            checksum: None,
+            ..cfg(Scheme::Counter)
+        },
+    ] {
+        let mut d = base.clone();
+        d.apply_e2e(&BTreeMap::from([("P".to_string(), c)]))
+            .unwrap();
+    }
 }
 
 /// The wide CRCs: the checksum signal as wide as the CRC, every value within the register, the

@@ -267,3 +267,33 @@ fn the_ecu_trace_shows_the_handshake_in_the_vendors_codes() {
     let torque = first(&|x| x.torque_request_nm != 0.0).unwrap();
     assert!(torque_mode < in_torque && in_torque <= torque);
 }
+
+/// A scenario that contradicts the vendor's DBC is warned of: an ECU loop faster than the speed
+/// message's cycle (the bench's 1 ms left in), a speed resolution other than the speed signal's
+/// step. The shipped mapping has neither.
+#[test]
+fn a_loop_or_resolution_the_dbc_contradicts_is_warned_of() {
+    let has = |w: &[String], needle: &str| w.iter().any(|x| x.contains(needle));
+    let ok = sim::run(&load(&[]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary;
+    assert!(
+        !has(&ok.warnings, "DBC cycle") && !has(&ok.warnings, "quantises"),
+        "{:?}",
+        ok.warnings
+    );
+    let step = load(&[]).inverter.speed_resolution_rpm;
+    let w = sim::run(
+        &load(&[&format!("inverter.speed_resolution_rpm={}", step / 4.0)]),
+        TuningKind::ActiveDamping,
+    )
+    .unwrap()
+    .summary
+    .warnings;
+    assert!(has(&w, &format!("in steps of {step} rpm")), "{w:?}");
+    let w = sim::run(&load(&["ecu.cycle_s=0.005"]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary
+        .warnings;
+    assert!(has(&w, "new speed every 2 of its cycles"), "{w:?}");
+}

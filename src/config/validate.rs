@@ -196,11 +196,17 @@ impl Scenario {
         v.pos("ecu.start.timeout_s", c.start.timeout_s);
         v.pos("bus.plant_cycle_s", self.bus.plant_cycle_s);
         v.non_neg("bus.latency_s", self.bus.latency_s);
-        v.range(
+        let (phase, plant) = (self.bus.ecu_phase_s, self.bus.plant_cycle_s);
+        v.finite("bus.ecu_phase_s", phase);
+        v.check(
             "bus.ecu_phase_s",
-            self.bus.ecu_phase_s,
-            0.0,
-            self.bus.plant_cycle_s * 0.99,
+            !phase.is_finite() || (0.0..=plant * 0.99).contains(&phase),
+            || {
+                format!(
+                    "{phase} s: the ECU's offset within the plant's cycle, from 0 to under \
+                     bus.plant_cycle_s = {plant} s (a 10 ms inverter: set bus.plant_cycle_s too)"
+                )
+            },
         );
         if let Some(p) = self.rt.fifo_priority {
             v.range("rt.fifo_priority", p as f64, 1.0, 99.0);
@@ -281,6 +287,16 @@ impl Scenario {
             a.dc_voltage_max_v.is_finite() && a.dc_voltage_max_v > a.dc_voltage_min_v,
             || "must be above arming.dc_voltage_min_v".into(),
         );
+        // The preconditions are counted in ECU cycles: a timeout shorter than they take to hold
+        // could never be met, and the inverter would never arm.
+        let hold_s = f64::from(a.precondition_cycles) * c.cycle_s;
+        v.check("arming.timeout_s", a.timeout_s > hold_s, || {
+            format!(
+                "{} s is no longer than arming.precondition_cycles ({}) of ecu.cycle_s ({} s) = \
+                 {hold_s} s: arming could never succeed",
+                a.timeout_s, a.precondition_cycles, c.cycle_s
+            )
+        });
         v.result()?;
         // The discrete check's matrix grows with the delay in cycles.
         let cycles = (c.loop_delay_s + self.inverter.dead_time_s) / c.cycle_s;

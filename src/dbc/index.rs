@@ -250,4 +250,12 @@ impl<'a> Lookups<'a> {
     pub fn is_defined(&self, name: &str) -> bool {
         self.definitions.contains_key(name)
     }
+
+    /// Whether an attribute is defined as a whole number (`INT` or `HEX`).
+    pub fn is_integer(&self, name: &str) -> bool {
+        matches!(
+            self.definitions.get(name),
+            Some(AttributeValueType::Int(..) | AttributeValueType::Hex(..))
+        )
+    }
 }

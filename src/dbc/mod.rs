@@ -555,6 +555,12 @@ fn timing_ms(
             "{name} of message {} is {ms} ms, over the {MAX_TIMING_MS} ms a bench can watch",
             m.name
         ),
+        // A tool that honours the INT type (CANoe, cantools) reads another cycle than this.
+        Some(ms) if ms.fract() != 0.0 && look.is_integer(name) => format!(
+            "{name} of message {} is {ms} ms, not a whole number, but the attribute is defined \
+             as INT (BA_DEF_)",
+            m.name
+        ),
         Some(ms) => return Ok((ms > 0.0).then_some(ms)),
     };
     Err((line, why))
@@ -1087,16 +1093,25 @@ impl Database {
         for mut m in other.messages {
             m.source += base;
             let key = id_key(m.id, m.extended);
-            let clash = |what: String| DbcError::Invalid {
-                file: other.file.clone(),
-                line: m.line,
-                message: format!("{what} is also defined in {}", self.file.display()),
+            // Named by the file and line that defined it first (of several merged files).
+            let clash = |what: String, first: usize| {
+                let f = &self.messages[first];
+                DbcError::Invalid {
+                    file: other.file.clone(),
+                    line: m.line,
+                    message: format!(
+                        "{what} is also defined in {}:{} (message {})",
+                        self.files.get(f.source).unwrap_or(&self.file).display(),
+                        f.line,
+                        f.name
+                    ),
+                }
             };
-            if self.by_key.contains_key(&key) {
-                return Err(clash(format!("message {}: ID {:#x}", m.name, m.id)));
+            if let Some(&first) = self.by_key.get(&key) {
+                return Err(clash(format!("message {}: ID {:#x}", m.name, m.id), first));
             }
-            if self.by_name(&m.name).is_some() {
-                return Err(clash(format!("message name {}", m.name)));
+            if let Some((first, _)) = self.by_name(&m.name) {
+                return Err(clash(format!("message name {}", m.name), first));
             }
             self.by_key.insert(key, self.messages.len());
             self.by_name.insert(m.name.clone(), self.messages.len());
@@ -1277,12 +1292,40 @@ impl Database {
                 if d == 0 {
                     return Err((key("max_delta"), "must be at least 1".into()));
                 }
+                // A tolerated jump as large as the counter's round leaves no jump to detect.
+                if let Some(i) = counter {
+                    let modulus = match c.scheme {
+                        Scheme::AutosarP1 => 15,
+                        _ => 1u32 << m.signals[i].size.clamp(1, 8),
+                    };
+                    if u32::from(d) + 2 > modulus {
+                        return Err((
+                            key("max_delta"),
+                            format!(
+                                "{d} on a counter of {modulus} values would accept every advance \
+                                 but a repeat: at most {} (2 tolerates one lost frame)",
+                                modulus.saturating_sub(2).max(1)
+                            ),
+                        ));
+                    }
+                }
             }
             let nibble_bit = (c.scheme == Scheme::AutosarP1
                 && c.data_id_mode == Some(e2e::DataIdMode::Nibble))
             .then(|| c.data_id_nibble_bit.unwrap_or(12));
             if let Some(bit) = nibble_bit {
-                nibble_place(m, bit).map_err(|w| (key("data_id_nibble_bit"), w))?;
+                // The nibble carries bits 8..11 of the data ID: bits 12..15 go nowhere.
+                if let Some(id) = c.data_id.filter(|&id| id > 0x0FFF) {
+                    return Err((
+                        key("data_id"),
+                        format!(
+                            "{id:#06x}: data_id_mode \"nibble\" sends the low byte and one nibble \
+                             of the high byte, a 12-bit data ID (at most 0x0FFF)"
+                        ),
+                    ));
+                }
+                nibble_place(m, bit, &[counter, crc])
+                    .map_err(|w| (key("data_id_nibble_bit"), w))?;
             }
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
@@ -1335,7 +1378,7 @@ impl Database {
 /// Where profile 1's nibble mode may put the data ID's nibble in message `m`: 4 bits on a
 /// nibble boundary inside the frame, none of them another signal's but for a 4-bit signal
 /// exactly there (a DBC that names the nibble); the reason if not.
-fn nibble_place(m: &MessageDef, bit: u32) -> Result<(), String> {
+fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<(), String> {
     if bit % 4 != 0 || bit + 4 > 8 * m.size as u32 {
         return Err(format!(
             "bit {bit}: the nibble's 4 bits start on a multiple of 4 inside the {}-byte frame \
@@ -1345,13 +1388,21 @@ fn nibble_place(m: &MessageDef, bit: u32) -> Result<(), String> {
     }
     let (byte, lo) = ((bit / 8) as u16, (bit % 8) as u8);
     let mine = |&(b, k): &(u16, u8)| b == byte && (lo..lo + 4).contains(&k);
-    for s in &m.signals {
+    for (i, s) in m.signals.iter().enumerate() {
         let Some(at) =
             codec::bit_positions(s.start_bit.into(), s.size.into(), s.little_endian, m.size)
         else {
             continue;
         };
         let shared = at.iter().filter(|p| mine(p)).count();
+        if shared > 0 && e2e.contains(&Some(i)) {
+            return Err(format!(
+                "bits {bit}..{} hold {}, this message's E2E counter or checksum: the data ID's \
+                 nibble needs bits of its own",
+                bit + 3,
+                s.name
+            ));
+        }
         if shared > 0 && !(shared == 4 && at.len() == 4) {
             return Err(format!(
                 "bits {bit}..{} hold signal {}'s: the data ID's nibble needs them to itself (or \

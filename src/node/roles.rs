@@ -859,9 +859,17 @@ impl Resolved {
             }
             let sd = &m.signals[sig];
             if sd.e2e != E2eRole::None {
+                let what = match sd.e2e {
+                    E2eRole::Counter => "counter (`counter`)",
+                    E2eRole::Crc => "checksum (`checksum`)",
+                    _ => "data ID nibble (`data_id_nibble_bit`)",
+                };
                 return Err(err(
                     dotted,
-                    "this is an E2E counter/CRC signal, not data".into(),
+                    format!(
+                        "this is message {}'s E2E {what} in [bus.e2e.{}], not data",
+                        m.name, m.name
+                    ),
                 ));
             }
             // Speeds referred to the crank: the bench's rpm at the BSG are ratio × the DBC's.
@@ -915,6 +923,21 @@ impl Resolved {
                     })?;
                     code_fits(sd, dbc)
                         .map_err(|why| err(dotted, format!("map `{k}`: code {dbc} {why}")))?;
+                    // A signal with a value table names every code it has: one outside it is
+                    // a typo or another DBC's code.
+                    let raw = ((dbc - sd.offset) / sd.factor).round();
+                    if !sd.values.is_empty() && !sd.values.iter().any(|(r, _)| *r as f64 == raw) {
+                        let table: Vec<String> =
+                            sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
+                        return Err(err(
+                            dotted,
+                            format!(
+                                "map `{k}`: code {dbc} is not in {}'s value table (VAL_: {})",
+                                sd.name,
+                                table.join(", ")
+                            ),
+                        ));
+                    }
                     if let Some(&(_, other)) = codes[..n_codes].iter().find(|c| c.0 == dbc) {
                         let other = names.iter().find(|n| n.1 == other).map_or("?", |n| n.0);
                         return Err(err(dotted, format!("`{name}` and `{other}` share the DBC code {dbc}: the inverter could not tell them apart")));
@@ -1001,8 +1024,8 @@ impl Resolved {
             if let Some(&(s2, r2)) = owners.get(&msg) {
                 if s2 != spec.sender {
                     return Err(err(dotted, format!(
-                        "message {} would be sent by both the {} (for `{}`) and the {}: one message has one sender",
-                        m.name, s2.name(), r2.name(), spec.sender.name())));
+                        "message {} would be sent by both the {} (for `{}`) and the {} (for `{}`): one message has one sender; one of the two roles is bound to the wrong message",
+                        m.name, s2.name(), r2.name(), spec.sender.name(), spec.id.name())));
                 }
             } else {
                 owners.insert(msg, (spec.sender, spec.id));

@@ -584,6 +584,7 @@ pub fn run_logged(
         });
     }
     let mut fault_run = None;
+    let mut link_warnings = Vec::new();
     let h = 1.0 / s.sim.substep_hz;
     let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
     let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
@@ -664,6 +665,7 @@ pub fn run_logged(
         LinkKind::Dbc => {
             let db = s.load_dbc()?;
             let roles = s.resolve_roles(&db)?;
+            link_warnings = dbc_link_warnings(s, &db, &roles);
             ticks("bus.plant_cycle_s", s.bus.plant_cycle_s, h)?;
             let mut pnode =
                 PlantNode::new(&s.plant_node_params(), &db, roles, 0.0).map_err(SimError::Node)?;
@@ -733,6 +735,7 @@ pub fn run_logged(
         },
     );
     summary.warnings.extend(s.envelope_warnings());
+    summary.warnings.extend(link_warnings);
     if (loop_delay_s - s.ecu.loop_delay_s).abs() > 0.5 * h {
         summary.warnings.push(format!(
             "ecu.loop_delay_s = {} s (used for T_sigma) but the link gives {} s",
@@ -946,4 +949,43 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
         warnings,
         bus: None,
     }
+}
+
+/// What a scenario says of the inverter that its DBC contradicts (a vendor's DBC attached with
+/// the bench's own timing or resolution left in): each a warning in the summary, since the run
+/// is still valid for what it is, but not a model of that inverter.
+fn dbc_link_warnings(
+    s: &Scenario,
+    db: &crate::dbc::Database,
+    roles: &crate::node::Resolved,
+) -> Vec<String> {
+    let mut w = Vec::new();
+    let Some(b) = roles.get(crate::node::RoleId::BsgSpeed) else {
+        return w;
+    };
+    let m = &db.messages[b.at.msg];
+    let sd = &m.signals[b.at.sig];
+    if let Some(cycle_s) = m.cycle_s {
+        if s.ecu.cycle_s < 0.99 * cycle_s {
+            w.push(format!(
+                "ecu.cycle_s = {} s is shorter than the {} s DBC cycle of {}, which carries the \
+                 BSG speed: the controller sees a new speed every {:.0} of its cycles (a vendor's \
+                 loop: set ecu.cycle_s and bus.plant_cycle_s to its cycle)",
+                s.ecu.cycle_s,
+                cycle_s,
+                m.name,
+                cycle_s / s.ecu.cycle_s
+            ));
+        }
+    }
+    let step_rpm = (b.to_bench(sd.factor) - b.to_bench(0.0)).abs();
+    let res = s.inverter.speed_resolution_rpm;
+    if step_rpm.is_finite() && step_rpm > 0.0 && (res - step_rpm).abs() > 0.01 * step_rpm {
+        w.push(format!(
+            "inverter.speed_resolution_rpm = {res} rpm, but {}.{} carries the BSG speed in steps \
+             of {step_rpm} rpm: the plant quantises it unlike the DBC (set it to {step_rpm})",
+            m.name, sd.name
+        ));
+    }
+    w
 }
