@@ -304,6 +304,52 @@ fn dbc_check_decode_encode_as_a_user_meets_them() {
     assert!(lines[1]["error"].as_str().unwrap().contains("DLC 2"));
 }
 
+/// `dbc encode` refuses what it would otherwise send other than asked: a signal given twice, a
+/// multiplexed signal its switch value does not select, an integer beyond f64's 53 bits.
+#[test]
+fn dbc_encode_refuses_what_it_would_not_send_as_given() {
+    let dbc = "tests/dbc/foreign_mixed.dbc";
+    for (args, needle) in [
+        (
+            &["Muxed", "Page=1", "P0_Voltage=1"][..],
+            "Muxed.P0_Voltage is multiplexed and not selected",
+        ),
+        (
+            &["Muxed", "Page=0", "Page=1"][..],
+            "Muxed.Page: given twice",
+        ),
+        (
+            &["Full64BE", "WholeBE=18446744073709551614"][..],
+            "more significant bits than the 53",
+        ),
+    ] {
+        let mut a = vec!["dbc", "encode", "--dbc", dbc];
+        a.extend_from_slice(args);
+        fails_with_2(&a, &[needle]);
+    }
+    // 2^53 + 2 is an f64 exactly: sent as given.
+    let out = bin()
+        .args([
+            "dbc",
+            "encode",
+            "--dbc",
+            dbc,
+            "Full64BE",
+            "WholeBE=9007199254740994",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        "001#0020000000000002"
+    );
+}
+
 #[test]
 fn hostile_dbc_files_exit_2_with_file_and_line() {
     let d = tmpdir("hostile");

@@ -771,3 +771,72 @@ fn a_clash_between_merged_files_names_the_file_that_defined_it_first() {
         "{e}"
     );
 }
+
+/// Extended multiplexing (`SG_MUL_VAL_`): a signal is present for its switch's values in its
+/// ranges, and a cascaded one only while its own switch is present too.
+#[test]
+fn extended_multiplexing_selects_by_value_ranges_and_cascades() {
+    let text = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\n\
+BO_ 256 M: 8 A\n\
+ SG_ Mux M : 0|8@1+ (1,0) [0|0] \"\" A\n\
+ SG_ A m1 : 8|8@1+ (1,0) [0|0] \"\" A\n\
+ SG_ B m2 : 8|8@1+ (1,0) [0|0] \"\" A\n\
+ SG_ Sub m5M : 16|4@1+ (1,0) [0|0] \"\" A\n\
+ SG_ C m0 : 24|8@1+ (1,0) [0|0] \"\" A\n\
+\n\
+SG_MUL_VAL_ 256 A Mux 1-1, 3-4;\n\
+SG_MUL_VAL_ 256 B Mux 2-2;\n\
+SG_MUL_VAL_ 256 Sub Mux 5-5;\n\
+SG_MUL_VAL_ 256 C Sub 0-0;\n";
+    let d = load_text(text.as_bytes()).unwrap();
+    let m = &d.messages[0];
+    let decode = |frame: [u8; 8]| {
+        let mut out = vec![0.0; m.signals.len()];
+        bsg_hil::dbc::codec::decode(m, &frame, &mut out);
+        m.signals
+            .iter()
+            .zip(out)
+            .filter(|(_, v)| !v.is_nan())
+            .map(|(s, v)| format!("{}={v}", s.name))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    assert_eq!(decode([4, 7, 0, 9, 0, 0, 0, 0]), "Mux=4 A=7");
+    assert_eq!(decode([2, 7, 0, 9, 0, 0, 0, 0]), "Mux=2 B=7");
+    assert_eq!(decode([5, 7, 0, 9, 0, 0, 0, 0]), "Mux=5 Sub=0 C=9");
+    assert_eq!(decode([5, 7, 1, 9, 0, 0, 0, 0]), "Mux=5 Sub=1");
+    // C's switch Sub is itself absent under Mux = 0, whatever its bits say.
+    assert_eq!(decode([0, 7, 0, 9, 0, 0, 0, 0]), "Mux=0");
+    // Encoding leaves out what is not selected, as decoding does.
+    let mut vals = vec![5.0, 1.0, 2.0, 0.0, 9.0];
+    let mut f = [0u8; 8];
+    bsg_hil::dbc::codec::encode(m, &vals, &mut f).unwrap();
+    assert_eq!(f, [5, 0, 0, 9, 0, 0, 0, 0]);
+    vals[0] = 3.0;
+    bsg_hil::dbc::codec::encode(m, &vals, &mut f).unwrap();
+    assert_eq!(f, [3, 1, 0, 0, 0, 0, 0, 0]);
+}
+
+/// Declarations that would drop a signal or its meaning without a word are refused, with lines.
+#[test]
+fn multiplexing_and_value_types_that_cannot_apply_are_refused() {
+    let head = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\n";
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ S m3 : 8|8@1+ (1,0) [0|0] \"\" A\n"),
+        "test.dbc:6: signal M.S: multiplexed (m3), but the message has no multiplexor (M)",
+    );
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ X M : 0|4@1+ (1,0) [0|0] \"\" A\n SG_ S m300 : 8|8@1+ (1,0) [0|0] \"\" A\n"),
+        "test.dbc:7: signal M.S: multiplexed (m300), but its multiplexor X has 4 bits",
+    );
+    expect_invalid(
+        &format!(
+            "{head}BO_ 1 M: 8 A\n SG_ F : 0|32@1- (1,0) [0|0] \"\" A\n\nSIG_VALTYPE_ 2 F : 1;\n"
+        ),
+        "test.dbc:8: value type (SIG_VALTYPE_) for signal F of message ID 2",
+    );
+    expect_invalid(
+        &format!("{head}BO_ 1 M: 8 A\n SG_ X M : 0|4@1+ (1,0) [0|0] \"\" A\n SG_ S m1 : 8|8@1+ (1,0) [0|0] \"\" A\n\nSG_MUL_VAL_ 1 S Nope 1-1;\n"),
+        "signal M.S: SG_MUL_VAL_ names Nope as its multiplexor",
+    );
+}

@@ -295,7 +295,7 @@ pub fn decode_json(db: &Database, f: &Frame, t_s: Option<f64>) -> Value {
     let mut sigs = Map::new();
     let mut labels = Map::new();
     for (s, v) in m.signals.iter().zip(&vals) {
-        if v.is_nan() && matches!(s.mux, Mux::When(_)) {
+        if v.is_nan() && (matches!(s.mux, Mux::When(_)) || s.mux_on.is_some()) {
             continue;
         }
         sigs.insert(s.name.clone(), json!(v));
@@ -384,6 +384,16 @@ fn signal_value(m: &MessageDef, arg: &str, raw: bool) -> Result<(usize, f64), Us
         .signal_index(name)
         .ok_or_else(|| UsageError(format!("message {} has no signal `{name}`", m.name)))?;
     let s = &m.signals[i];
+    // Values travel as f64: an integer of more than 53 significant bits would be sent rounded.
+    if let Ok(n) = v.trim().parse::<i128>() {
+        if (n as f64) as i128 != n {
+            return Err(UsageError(format!(
+                "{}.{name}: {n} has more significant bits than the 53 an f64 value carries \
+                 exactly: it would be sent as {}",
+                m.name, n as f64 as i128
+            )));
+        }
+    }
     let value = match v.parse::<f64>() {
         Ok(x) => {
             exact(m, s, x, raw)?;
@@ -485,9 +495,25 @@ pub fn encode(
         .by_name(message)
         .ok_or_else(|| UsageError(format!("no message `{message}` in {}", dbc.display())))?;
     let mut vals = vec![0.0; m.signals.len()];
+    let mut given = Vec::new();
     for a in assignments {
         let (i, v) = signal_value(m, a, raw)?;
+        if given.contains(&i) {
+            return Err(
+                UsageError(format!("{}.{}: given twice", m.name, m.signals[i].name)).into(),
+            );
+        }
+        given.push(i);
         vals[i] = v;
+    }
+    // A multiplexed signal the switch values do not select would be left out without a word.
+    if let Some(&i) = given.iter().find(|&&i| !codec::present_for(m, i, &vals)) {
+        return Err(UsageError(format!(
+            "{}.{} is multiplexed and not selected by the multiplexor value(s) given (set its \
+             multiplexor to a value that selects it)",
+            m.name, m.signals[i].name
+        ))
+        .into());
     }
     let mut data = [0u8; 64];
     codec::encode(m, &vals, &mut data).map_err(|e| UsageError(describe(m, e)))?;

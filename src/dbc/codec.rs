@@ -262,11 +262,58 @@ pub fn round_half_away(x: f64) -> f64 {
 }
 
 /// Whether a signal is present in this frame (multiplexing); `switch` is the decoded raw switch.
+/// With extended multiplexing see [`present_ext`].
 #[inline]
 pub fn present(s: &SignalDef, switch: Option<u64>, extended_mux: bool) -> bool {
     match s.mux {
         Mux::Plain | Mux::Switch => true,
         Mux::When(v) => !extended_mux && switch == Some(v),
+    }
+}
+
+/// Extended multiplexing: signal `i` is present if it depends on no switch, or its switch is
+/// present with a raw value in one of its ranges (`raw_of(j)`: signal j's raw value), up the
+/// chain of cascaded switches (acyclic: checked at load).
+pub fn present_ext(m: &MessageDef, i: usize, raw_of: &impl Fn(usize) -> Option<u64>) -> bool {
+    let mut at = i;
+    for _ in 0..=m.signals.len() {
+        match &m.signals[at].mux_on {
+            None => return true,
+            Some((p, ranges)) => {
+                let Some(r) = raw_of(*p) else {
+                    return false;
+                };
+                if !ranges.iter().any(|&(a, b)| a <= r && r <= b) {
+                    return false;
+                }
+                at = *p;
+            }
+        }
+    }
+    false
+}
+
+/// Whether signal `i` is present in a frame encoded from `values` (one per signal).
+pub fn present_for(m: &MessageDef, i: usize, values: &[f64]) -> bool {
+    let switch = m
+        .mux_switch
+        .and_then(|j| physical_to_raw(&m.signals[j], j, values[j]).ok());
+    let raw_of = |j: usize| physical_to_raw(&m.signals[j], j, values[j]).ok();
+    present_in(m, i, switch, &raw_of)
+}
+
+/// Whether signal `i` of a frame is present, by the message's kind of multiplexing.
+#[inline]
+fn present_in(
+    m: &MessageDef,
+    i: usize,
+    switch: Option<u64>,
+    raw_of: &impl Fn(usize) -> Option<u64>,
+) -> bool {
+    if m.extended_mux {
+        present_ext(m, i, raw_of)
+    } else {
+        present(&m.signals[i], switch, false)
     }
 }
 
@@ -281,8 +328,9 @@ pub fn decode(m: &MessageDef, data: &[u8], out: &mut [f64]) -> Decoded {
     // Classic frames: the payload read once as both byte orders' words.
     let b = bytes8(data);
     let (le, be) = (u64::from_le_bytes(b), u64::from_be_bytes(b));
+    let raw_of = |j: usize| Some(extract_raw(&m.signals[j], data, m.size));
     for (i, (s, o)) in m.signals.iter().zip(out.iter_mut()).enumerate() {
-        if !present(s, switch, m.extended_mux) {
+        if !present_in(m, i, switch, &raw_of) {
             *o = f64::NAN;
             continue;
         }
@@ -315,8 +363,9 @@ pub fn encode(m: &MessageDef, values: &[f64], data: &mut [u8]) -> Result<(), Enc
     };
     // Classic frames: both byte orders' words built in registers, stored once.
     let (mut le, mut be) = (0u64, 0u64);
+    let raw_of = |j: usize| physical_to_raw(&m.signals[j], j, values[j]).ok();
     for (i, s) in m.signals.iter().enumerate() {
-        if !present(s, switch, m.extended_mux) {
+        if !present_in(m, i, switch, &raw_of) {
             continue;
         }
         let raw = physical_to_raw(s, i, values[i])?;

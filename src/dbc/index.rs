@@ -135,6 +135,7 @@ pub(super) struct Lookups<'a> {
     values: HashMap<(MessageId, &'a str), &'a [ValDescription]>,
     value_types: HashMap<(MessageId, &'a str), &'a SignalExtendedValueType>,
     extended_mux: HashSet<MessageId>,
+    mul_vals: &'a [can_dbc::ExtendedMultiplex],
     enums: HashMap<&'a str, &'a [String]>,
     definitions: HashMap<&'a str, &'a AttributeValueType>,
 }
@@ -152,6 +153,7 @@ impl<'a> Lookups<'a> {
                 .iter()
                 .map(|x| x.message_id)
                 .collect(),
+            mul_vals: &dbc.extended_multiplex,
             enums: HashMap::new(),
             definitions: HashMap::new(),
         };
@@ -244,6 +246,46 @@ impl<'a> Lookups<'a> {
     /// The labels of an enum attribute.
     pub fn enum_labels(&self, name: &str) -> Option<&'a [String]> {
         self.enums.get(name).copied()
+    }
+
+    /// Whether a message's `SG_MUL_VAL_` lines only restate simple multiplexing (cantools writes
+    /// them for every multiplexed message it saves): one switch, none of it multiplexed itself,
+    /// and each line naming that switch with the one value of its signal's `m<v>`.
+    pub fn mul_val_is_simple(&self, m: &can_dbc::Message) -> bool {
+        use can_dbc::MultiplexIndicator as I;
+        let switches: Vec<&str> = m
+            .signals
+            .iter()
+            .filter(|s| s.multiplexer_indicator == I::Multiplexor)
+            .map(|s| s.name.as_str())
+            .collect();
+        let cascaded = m.signals.iter().any(|s| {
+            matches!(
+                s.multiplexer_indicator,
+                I::MultiplexorAndMultiplexedSignal(_)
+            )
+        });
+        let [switch] = switches.as_slice() else {
+            return false;
+        };
+        !cascaded
+            && self.mul_vals.iter().filter(|x| x.message_id == m.id).all(|x| {
+                let v = m.signals.iter().find(|s| s.name == x.signal_name).and_then(|s| {
+                    match s.multiplexer_indicator {
+                        I::MultiplexedSignal(v) => Some(v),
+                        _ => None,
+                    }
+                });
+                x.multiplexor_signal_name == *switch
+                    && matches!((v, x.mappings.as_slice()), (Some(v), [r]) if r.min_value == v && r.max_value == v)
+            })
+    }
+
+    /// The `SG_MUL_VAL_` line of a signal, if any.
+    pub fn mul_val(&self, id: MessageId, signal: &str) -> Option<&'a can_dbc::ExtendedMultiplex> {
+        self.mul_vals
+            .iter()
+            .find(|x| x.message_id == id && x.signal_name == signal)
     }
 
     /// Whether an attribute is defined (`BA_DEF_`).

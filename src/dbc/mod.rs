@@ -147,6 +147,10 @@ pub struct SignalDef {
     pub values: Vec<(i64, String)>,
     /// 1-based line of the `SG_` in the file.
     pub line: usize,
+    /// Extended multiplexing (`SG_MUL_VAL_`): the switch this signal depends on and the raw
+    /// values of it (inclusive ranges) for which it is present; None otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mux_on: Option<(usize, Vec<(u64, u64)>)>,
     /// Precomputed (byte, bit) positions, LSB first (for the generic path and overlap checks).
     #[serde(skip)]
     pub(crate) bits: Vec<(u16, u8)>,
@@ -244,7 +248,8 @@ pub struct MessageDef {
     pub secoc: Option<secoc::Authenticator>,
     /// Index of the multiplexor switch.
     pub mux_switch: Option<usize>,
-    /// Uses extended multiplexing (`SG_MUL_VAL_`): decoded without the multiplexed signals.
+    /// Uses extended multiplexing (`SG_MUL_VAL_`: value ranges, several or cascaded switches):
+    /// each multiplexed signal's presence is its [`SignalDef::mux_on`].
     pub extended_mux: bool,
     /// Signals.
     pub signals: Vec<SignalDef>,
@@ -693,7 +698,8 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             }
             None => None,
         };
-        let extended_mux = look.is_extended_mux(m.id);
+        // SG_MUL_VAL_ lines that say no more than the `m<v>` of simple multiplexing are that.
+        let extended_mux = look.is_extended_mux(m.id) && !look.mul_val_is_simple(m);
         let mut signals = Vec::with_capacity(m.signals.len());
         let mut signal_names = std::collections::HashSet::new();
         for s in &m.signals {
@@ -782,6 +788,7 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
                 e2e,
                 values,
                 line: sline,
+                mux_on: None,
                 bits,
                 accept: SignalDef::accept_range(min, max, s.factor),
             });
@@ -799,6 +806,29 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
                     switches.len()
                 ),
             ));
+        }
+        if extended_mux {
+            mux_links(&look, m, &mut signals).map_err(|(l, why)| invalid(l.max(line), why))?;
+        } else {
+            // A multiplexed signal no switch value can select would never be decoded or sent.
+            let top = switches.first().map(|&i| &signals[i]);
+            for s in &signals {
+                let Mux::When(v) = s.mux else { continue };
+                let why = match top {
+                    None => "the message has no multiplexor (M)".to_string(),
+                    Some(t) if t.size < 64 && v >> t.size != 0 => {
+                        format!("its multiplexor {} has {} bits", t.name, t.size)
+                    }
+                    _ => continue,
+                };
+                return Err(invalid(
+                    s.line.max(line),
+                    format!(
+                        "signal {}.{}: multiplexed (m{v}), but {why}: it could never be present",
+                        m.name, s.name
+                    ),
+                ));
+            }
         }
         let role = |r: E2eRole| -> Result<Option<usize>, DbcError> {
             let found: Vec<usize> = (0..signals.len())
@@ -954,6 +984,32 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
                     format!("value table for signal {name} of message ID {raw}: there is no such signal"),
                 ));
             }
+        }
+    }
+    // A float type for a signal that is not there would leave the real one decoded as an integer.
+    for t in &dbc.signal_extended_value_type_list {
+        if !has_sig(&t.message_id, &t.signal_name) {
+            let raw = t.message_id.raw();
+            return Err(invalid(
+                line_of(&format!("SIG_VALTYPE_ {raw} {}", t.signal_name)),
+                format!(
+                    "value type (SIG_VALTYPE_) for signal {} of message ID {raw}: there is no such signal",
+                    t.signal_name
+                ),
+            ));
+        }
+    }
+    // And SG_MUL_VAL_ for one: its multiplexing would be lost.
+    for x in &dbc.extended_multiplex {
+        if !has_sig(&x.message_id, &x.signal_name) {
+            let raw = x.message_id.raw();
+            return Err(invalid(
+                line_of(&format!("SG_MUL_VAL_ {raw} {}", x.signal_name)),
+                format!(
+                    "multiplexing (SG_MUL_VAL_) for signal {} of message ID {raw}: there is no such signal",
+                    x.signal_name
+                ),
+            ));
         }
     }
     // A file without messages is a valid DBC (nodes, comments, value tables); what a run needs
@@ -1590,6 +1646,120 @@ fn checksum_models(
         data_id_at,
     };
     Ok((m, e2e::ByteSum::default(), e2e::CrcModel::default()))
+}
+
+/// Extended multiplexing: links each multiplexed signal of `m` to its switch and the switch's
+/// values for which it is present, from the message's `SG_MUL_VAL_` lines (a signal without
+/// one: its `m<v>` under the message's one top-level switch). A line naming no switch of the
+/// message, a signal with no switch to depend on, or a cycle of switches is an error
+/// (line, reason).
+fn mux_links(
+    look: &Lookups,
+    m: &can_dbc::Message,
+    signals: &mut [SignalDef],
+) -> Result<(), (usize, String)> {
+    use can_dbc::MultiplexIndicator as I;
+    let is_switch = |s: &can_dbc::Signal| {
+        matches!(
+            s.multiplexer_indicator,
+            I::Multiplexor | I::MultiplexorAndMultiplexedSignal(_)
+        )
+    };
+    // A switch of its own SG_MUL_VAL_ line is cascaded (cantools writes such a one `M`).
+    let top: Vec<usize> = (0..m.signals.len())
+        .filter(|&i| {
+            m.signals[i].multiplexer_indicator == I::Multiplexor
+                && look.mul_val(m.id, &m.signals[i].name).is_none()
+        })
+        .collect();
+    for (i, s) in m.signals.iter().enumerate() {
+        let line = signals[i].line;
+        let v = match (s.multiplexer_indicator, look.mul_val(m.id, &s.name)) {
+            (I::MultiplexedSignal(v) | I::MultiplexorAndMultiplexedSignal(v), _) => v,
+            (_, Some(_)) => 0,
+            _ => continue,
+        };
+        if signals[i].mux == Mux::Plain {
+            return Err((
+                line,
+                format!(
+                    "signal {}.{}: an SG_MUL_VAL_ line for a signal that is not multiplexed",
+                    m.name, s.name
+                ),
+            ));
+        }
+        let on = match look.mul_val(m.id, &s.name) {
+            Some(x) => {
+                let p = m
+                    .signals
+                    .iter()
+                    .position(|t| t.name == x.multiplexor_signal_name && is_switch(t))
+                    .ok_or_else(|| {
+                        (
+                            line,
+                            format!(
+                                "signal {}.{}: SG_MUL_VAL_ names {} as its multiplexor, which is no \
+                                 multiplexor (M) of the message",
+                                m.name, s.name, x.multiplexor_signal_name
+                            ),
+                        )
+                    })?;
+                let ranges: Vec<(u64, u64)> = x
+                    .mappings
+                    .iter()
+                    .map(|r| (r.min_value, r.max_value))
+                    .collect();
+                if ranges.is_empty() || ranges.iter().any(|&(a, b)| a > b) {
+                    return Err((
+                        line,
+                        format!(
+                            "signal {}.{}: SG_MUL_VAL_ ranges {ranges:?} are not low-high pairs",
+                            m.name, s.name
+                        ),
+                    ));
+                }
+                (p, ranges)
+            }
+            None => match top.as_slice() {
+                [p] => (*p, vec![(v, v)]),
+                _ => return Err((
+                    line,
+                    format!(
+                        "signal {}.{}: multiplexed (m{v}), but no SG_MUL_VAL_ line says which of \
+                             the message's {} multiplexors it depends on",
+                        m.name,
+                        s.name,
+                        top.len()
+                    ),
+                )),
+            },
+        };
+        if on.0 == i {
+            return Err((
+                line,
+                format!("signal {}.{}: multiplexed by itself", m.name, s.name),
+            ));
+        }
+        signals[i].mux_on = Some(on);
+    }
+    // Every chain of switches ends at a top-level one.
+    for i in 0..signals.len() {
+        let (mut at, mut steps) = (i, 0);
+        while let Some((p, _)) = &signals[at].mux_on {
+            at = *p;
+            steps += 1;
+            if steps > signals.len() {
+                return Err((
+                    signals[i].line,
+                    format!(
+                        "signal {}.{}: its multiplexors depend on each other in a cycle",
+                        m.name, signals[i].name
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Overlap check: plain signals and the switch must be disjoint; a multiplexed signal must be
