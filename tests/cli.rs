@@ -1121,3 +1121,38 @@ fn a_failed_start_is_warned_of() {
         "{err}"
     );
 }
+
+/// `sim --bench` times the fault-free run: a fault scenario or bus log it would ignore is
+/// refused, and a fault scenario's TOML syntax error names its line and column.
+#[test]
+fn bench_refuses_what_it_would_ignore_and_fault_syntax_errors_have_a_line() {
+    fails_with_2(
+        &[
+            "sim",
+            "config/engine-start.toml",
+            "--bench",
+            "1",
+            "--faults",
+            "tests/faults/bad-crc.toml",
+        ],
+        &["--faults does not apply"],
+    );
+    let dir = tmpdir("fault-syntax");
+    let f = dir.join("bad.toml");
+    std::fs::write(
+        &f,
+        "[[fault]]\nkind = \"drop\"\nmessage = INV_Status\nat_s = 0.1\n",
+    )
+    .unwrap();
+    fails_with_2(
+        &[
+            "sim",
+            "config/engine-start.toml",
+            "--faults",
+            f.to_str().unwrap(),
+            "--out",
+            dir.join("o").to_str().unwrap(),
+        ],
+        &["bad.toml: TOML syntax error at line 3, column 11"],
+    );
+}

@@ -69,6 +69,15 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
         Some(TuningArg::Both) => vec![TuningKind::Stiff, TuningKind::ActiveDamping],
     };
     if let Some(n) = a.bench {
+        // The benchmark is of the fault-free loop: options it would ignore are refused.
+        let ignored = [("--faults", a.faults.is_some()), ("--bus-log", a.bus_log)];
+        if let Some((opt, _)) = ignored.iter().find(|x| x.1) {
+            return Err(crate::cli::UsageError(format!(
+                "--bench times the fault-free run and writes nothing: {opt} does not apply (run \
+                 without --bench to apply it)"
+            ))
+            .into());
+        }
         return run_bench(&s, &kinds, n.max(1));
     }
     let faults = match &a.faults {

@@ -1722,16 +1722,18 @@ fn mux_links(
             }
             None => match top.as_slice() {
                 [p] => (*p, vec![(v, v)]),
-                _ => return Err((
-                    line,
-                    format!(
+                _ => {
+                    return Err((
+                        line,
+                        format!(
                         "signal {}.{}: multiplexed (m{v}), but no SG_MUL_VAL_ line says which of \
                              the message's {} multiplexors it depends on",
                         m.name,
                         s.name,
                         top.len()
                     ),
-                )),
+                    ))
+                }
             },
         };
         if on.0 == i {

@@ -76,7 +76,9 @@ pub fn random_scenario(seed: u64, db: &Database, t: &Targets, max_faults: usize)
         let needs: fn(&crate::dbc::MessageDef) -> bool = match kind {
             "bad_crc" => |m| e2e::crc_byte(m).is_some() && m.e2e.scheme.has_checksum(),
             "counter_freeze" | "counter_jump" => |m| m.counter.is_some(),
-            "override" | "stuck" => |m| !m.signals.is_empty(),
+            "override" | "stuck" => {
+                |m| m.signals.iter().any(|s| s.e2e == crate::dbc::E2eRole::None)
+            }
             _ => |_| true,
         };
         let candidates: Vec<usize> = t.to[side]
@@ -130,12 +132,16 @@ pub fn random_scenario(seed: u64, db: &Database, t: &Targets, max_faults: usize)
                 let width = 8 * m.map_or(8, |m| m.size) as i64;
                 if width > 0 {
                     let v = if d.chance(0.5) {
-                        let k = d.int(1, 3);
-                        Value::Array(
-                            (0..k)
-                                .map(|_| Value::Integer(d.int(0, width - 1)))
-                                .collect(),
-                        )
+                        // Distinct positions: a bit flipped twice is unchanged (refused).
+                        let k = d.int(1, 3.min(width));
+                        let mut bits: Vec<i64> = Vec::new();
+                        while (bits.len() as i64) < k {
+                            let b = d.int(0, width - 1);
+                            if !bits.contains(&b) {
+                                bits.push(b);
+                            }
+                        }
+                        Value::Array(bits.into_iter().map(Value::Integer).collect())
                     } else {
                         Value::Integer(d.int(1, width.min(8)))
                     };
@@ -149,7 +155,16 @@ pub fn random_scenario(seed: u64, db: &Database, t: &Targets, max_faults: usize)
             }
             "override" | "stuck" => {
                 let Some(m) = m else { continue };
-                let si = d.int(0, m.signals.len() as i64 - 1) as usize;
+                // Not the checksum: the gateway writes it itself (refused).
+                let data: Vec<usize> = (0..m.signals.len())
+                    .filter(|&i| {
+                        matches!(
+                            m.signals[i].e2e,
+                            crate::dbc::E2eRole::None | crate::dbc::E2eRole::Counter
+                        )
+                    })
+                    .collect();
+                let Some(&si) = d.pick(&data) else { continue };
                 let s = &m.signals[si];
                 f.insert("signal".into(), Value::String(s.name.clone()));
                 if kind == "override" {
@@ -188,7 +203,8 @@ pub fn random_scenario(seed: u64, db: &Database, t: &Targets, max_faults: usize)
                 let Some(m) = m else { continue };
                 let mut sig = toml::Table::new();
                 for s in &m.signals {
-                    if Some(m.signal_index(&s.name)) == Some(m.counter) || d.chance(0.4) {
+                    // The gateway writes the counter and checksum itself (refused in `signals`).
+                    if s.e2e != crate::dbc::E2eRole::None || d.chance(0.4) {
                         continue;
                     }
                     let v = if s.has_range() {

@@ -439,9 +439,21 @@ impl FaultScenario {
             file: &file,
             place: String::new(),
         };
-        let data: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| top.err("-", e.message().to_string()))?;
+        let data: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            // Not a key's fault: the file's, at a place.
+            let at = e.span().map_or(String::new(), |r| {
+                let before = &text[..r.start.min(text.len())];
+                let line = before.matches('\n').count() + 1;
+                let col = before.len() - before.rfind('\n').map_or(0, |i| i + 1) + 1;
+                format!(" at line {line}, column {col}")
+            });
+            ScenarioError {
+                file: file.clone(),
+                place: String::new(),
+                key: String::new(),
+                message: format!("TOML syntax error{at}: {}", e.message().trim()),
+            }
+        })?;
         if let Some(k) = data.keys().find(|k| *k != "fault" && *k != "bus") {
             return Err(top.err(k, "unknown table; expected [bus] and [[fault]]"));
         }
@@ -555,6 +567,33 @@ fn fault(
         m.signal_index(name)
             .ok_or_else(|| cx.err(key, format!("{} has no signal {name:?}", m.name)))
     };
+    // The counter and checksum are written by the gateway after a fault's values (E2E kept
+    // valid): a fault that sets them would change nothing it names.
+    // (`counter_ok`: an override or stuck of the counter is a counter fault, the checksum made
+    // valid over it; an inject writes its own counter by its `e2e`.)
+    let not_e2e = |cx: &Ctx, key: &str, si: usize, counter_ok: bool| -> Result<(), ScenarioError> {
+        use crate::dbc::E2eRole;
+        let (_, m) = message.expect("kinds with signals have a message");
+        match m.signals[si].e2e {
+            E2eRole::None => return Ok(()),
+            E2eRole::Counter if counter_ok => return Ok(()),
+            _ => {}
+        }
+        Err(cx.err(
+            key,
+            format!(
+                "{} is {}'s E2E {}, which the gateway writes itself: use bad_crc, \
+                 counter_freeze, counter_jump or inject's e2e",
+                m.signals[si].name,
+                m.name,
+                if counter_ok {
+                    "checksum or data ID nibble"
+                } else {
+                    "counter, checksum or data ID nibble"
+                }
+            ),
+        ))
+    };
     let fits = |cx: &Ctx, key: &str, si: usize, v: f64| -> Result<(), ScenarioError> {
         let (_, m) = message.expect("kinds with signals have a message");
         let s = &m.signals[si];
@@ -589,6 +628,12 @@ fn fault(
             Err(cx.err(key, "missing"))
         }
     };
+    if matches!(kind, "inject" | "replay") && t.contains_key("every_s") && count.is_none() {
+        return Err(cx.err(
+            "every_s",
+            "the period between repeats: it needs a count (without one the fault sends once)",
+        ));
+    }
     let kind = match kind {
         "drop" => Kind::Drop,
         "duplicate" => Kind::Duplicate,
@@ -641,6 +686,18 @@ fn fault(
                             _ => None,
                         })
                         .collect();
+                    let twice = ok.as_ref().and_then(|v| {
+                        v.iter()
+                            .enumerate()
+                            .find(|&(i, b)| v[..i].contains(b))
+                            .map(|(_, b)| *b)
+                    });
+                    if let Some(b) = twice {
+                        return Err(cx.err(
+                            "bits",
+                            format!("bit {b} given twice: flipped twice it is unchanged"),
+                        ));
+                    }
                     match ok {
                         Some(v) if !v.is_empty() => Bits::Positions(v),
                         _ => {
@@ -672,6 +729,7 @@ fn fault(
             required("value")?;
             let name = string(&cx, t, "signal")?.unwrap_or_default();
             let si = signal_of(&cx, "signal", name)?;
+            not_e2e(&cx, "signal", si, true)?;
             let value =
                 number(&cx, t, "value", f64::NEG_INFINITY, f64::INFINITY, false)?.unwrap_or(0.0);
             fits(&cx, "value", si, value)?;
@@ -680,15 +738,21 @@ fn fault(
         "stuck" => {
             required("signal")?;
             let name = string(&cx, t, "signal")?.unwrap_or_default();
-            Kind::Stuck {
-                signal: signal_of(&cx, "signal", name)?,
-            }
+            let si = signal_of(&cx, "signal", name)?;
+            not_e2e(&cx, "signal", si, true)?;
+            Kind::Stuck { signal: si }
         }
         "dlc" => {
             required("dlc")?;
-            Kind::Dlc {
-                dlc: integer(&cx, t, "dlc", 0, 8)?.unwrap_or(0) as u8,
+            let dlc = integer(&cx, t, "dlc", 0, 8)?.unwrap_or(0) as u8;
+            let (_, m) = message.expect("dlc has a message");
+            if usize::from(dlc) == m.size {
+                return Err(cx.err(
+                    "dlc",
+                    format!("{dlc} is {}'s own length: nothing would change", m.name),
+                ));
             }
+            Kind::Dlc { dlc }
         }
         "inject" => {
             let e2e = match one_of(&cx, t, "e2e", &["valid", "bad_crc", "wrong_counter"])? {
@@ -709,6 +773,7 @@ fn fault(
                     for (name, v) in sig {
                         let key = format!("signals.{name}");
                         let si = signal_of(&cx, &key, name)?;
+                        not_e2e(&cx, &key, si, false)?;
                         let x = match v {
                             Value::Integer(i) => *i as f64,
                             Value::Float(f) if f.is_finite() => *f,

@@ -62,6 +62,13 @@ MALFORMED = [
     ('[[fault]]\nkind = "inject"\nmessage = "BENCH_Control"\nat_s = 0.1\ne2e = "bad_crc"\n', "key 'e2e'"),
     ('[[fault]]\nkind = "inject"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nduration_s = 1\n', "key 'duration_s': unknown for inject"),
     ('[[fault]]\nkind = "drop"\nmessage = "INV_Status"\nat_s = 0.1\n[extra]\n', "unknown table"),
+    # Faults that would change nothing they name.
+    ('[[fault]]\nkind = "corrupt"\nmessage = "INV_Status"\nat_s = 0.1\nbits = [3, 3]\n', "key 'bits': bit 3 given twice"),
+    ('[[fault]]\nkind = "override"\nmessage = "INV_Status"\nat_s = 0.1\nsignal = "CRC"\nvalue = 0\n', "key 'signal': CRC is INV_Status's E2E"),
+    ('[[fault]]\nkind = "stuck"\nmessage = "INV_Status"\nat_s = 0.1\nsignal = "CRC"\n', "key 'signal': CRC is INV_Status's E2E"),
+    ('[[fault]]\nkind = "inject"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nsignals = { Counter = 9 }\n', "key 'signals.Counter'"),
+    ('[[fault]]\nkind = "dlc"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\ndlc = 4\n', "key 'dlc': 4 is ECU_TorqueReq's own length"),
+    ('[[fault]]\nkind = "inject"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nevery_s = 0.01\n', "key 'every_s'"),
 ]
 
 

@@ -304,6 +304,34 @@ def load_scenario(path, db, specs=None):
                     lo, hi = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
                     if not lo <= round(raw) <= hi:
                         raise ScenarioError(f"{where}: key {'value' if k == 'override' else 'signals.' + sig!r}: {v} does not fit in {m.name}.{sig}'s {s.length} bits")
+        # The counter and checksum are written by the gateway after a fault's values: a fault
+        # that sets them would change nothing it names.
+        # (An override or stuck of the counter is a counter fault, the checksum made valid over
+        # it; an inject writes its own counter by its `e2e`.)
+        e2e_sigs = {spec.crc_signal} - {None} if spec is not None else set()
+        if spec is not None and spec.nibble_bit is not None:
+            # A 4-bit signal exactly over profile 1's data ID nibble (its lowest bit there).
+            e2e_sigs |= {s.name for s in m.signals if s.length == 4 and spec.nibble_bit == (
+                s.start if s.byte_order == "little_endian" else s.start - 3)}
+        used = ([("signal", f["signal"])] if k in ("override", "stuck") and "signal" in f else []) \
+            + [(f"signals.{sig}", sig) for sig in f.get("signals", {})]
+        for key, sig in used:
+            if sig in e2e_sigs or (key != "signal" and spec is not None and sig == spec.counter_signal):
+                what = "checksum or data ID nibble" if key == "signal" else "counter, checksum or data ID nibble"
+                raise ScenarioError(
+                    f"{where}: key '{key}': {sig} is {m.name}'s E2E {what}, which "
+                    "the gateway writes itself: use bad_crc, counter_freeze, counter_jump or inject's e2e")
+        if k == "corrupt" and isinstance(f.get("bits"), list):
+            seen = set()
+            for b in f["bits"]:
+                if b in seen:
+                    raise ScenarioError(f"{where}: key 'bits': bit {b} given twice: flipped twice it is unchanged")
+                seen.add(b)
+        if k == "dlc" and f["dlc"] == m.length:
+            raise ScenarioError(f"{where}: key 'dlc': {f['dlc']} is {m.name}'s own length: nothing would change")
+        if k in ("inject", "replay") and "every_s" in f and "count" not in f:
+            raise ScenarioError(f"{where}: key 'every_s': the period between repeats: it needs a count "
+                                "(without one the fault sends once)")
         if k == "flood" and bus is None:
             raise ScenarioError(f"{where}: key 'load': a flood needs [bus] bitrate (a vcan has no bus load of its own)")
         if k == "random" and "duration_s" not in f and "count" not in f:
