@@ -19,8 +19,8 @@ use crate::out;
 pub struct CampaignArgs {
     /// Scenario file (TOML) with `bus.link = "dbc"`, e.g. config/engine-start.toml.
     pub scenario: PathBuf,
-    /// Random fault scenarios to run.
-    #[arg(long, default_value_t = 2000)]
+    /// Random fault scenarios to run (at least 1).
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
     pub count: u64,
     /// The campaign's seed: scenario k's seed is derived from it and k.
     #[arg(long, default_value_t = 1)]

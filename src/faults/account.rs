@@ -446,6 +446,12 @@ pub fn account(
                 msg.map(|m| format!(" of {m}")).unwrap_or_default(),
                 f.at_s,
                 match (&f.kind, msg) {
+                    // A replay acts when it resends what it captured.
+                    (Kind::Replay { replay_after_s, .. }, Some(m)) => format!(
+                        "it captures the first frame of {m}{dir} from {} s and resends it {replay_after_s} s later, at {:.3} s: no frame was captured, or the resend is past the run's end at {end_s:.3} s",
+                        f.at_s,
+                        f.at_s + replay_after_s
+                    ),
                     // Kinds that make their own frames act unless their window is past the end.
                     (
                         Kind::Inject { .. } | Kind::Replay { .. } | Kind::Flood { .. } | Kind::Random { .. },
