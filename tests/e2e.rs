@@ -118,22 +118,22 @@ fn profile_1_nibble_mode_writes_and_checks_the_data_ids_nibble() {
         other[0] = e2e::checksum(m, &other).unwrap() as u8;
         assert!(!e2e::crc_ok(m, &other) && !layout.crc_ok(m, &other));
     }
-    // Elsewhere in the frame: in byte 7's low nibble, over no signal of its own.
-    let dbc = DBC.replace(
-        " SG_ D7 : 56|8@1+ (1,0) [0|255] \"\" B\n",
-        " SG_ D7 : 60|4@1+ (1,0) [0|15] \"\" B\n",
-    );
-    let mut d = Database::from_bytes(Path::new("p.dbc"), dbc.as_bytes()).unwrap();
-    d.apply_e2e(&BTreeMap::from([(
-        "P".to_string(),
-        E2eConfig {
-            data_id: Some(0x0B01),
-            data_id_mode: Some(DataIdMode::Nibble),
-            data_id_nibble_bit: Some(56),
-            ..cfg(Scheme::AutosarP1)
-        },
-    )]))
-    .unwrap();
+    // D7 redeclared, the nibble in byte 7's low nibble (bit 56).
+    let at_56 = |d7: &str| {
+        let dbc = DBC.replace(" SG_ D7 : 56|8@1+ (1,0) [0|255] \"\" B\n", d7);
+        let mut d = Database::from_bytes(Path::new("p.dbc"), dbc.as_bytes()).unwrap();
+        d.apply_e2e(&BTreeMap::from([(
+            "P".to_string(),
+            E2eConfig {
+                data_id: Some(0x0B01),
+                data_id_mode: Some(DataIdMode::Nibble),
+                data_id_nibble_bit: Some(56),
+                ..cfg(Scheme::AutosarP1)
+            },
+        )]))
+        .unwrap();
+        d
+    };
     let d7 = |d: &Database| {
         d.messages[0]
             .signals
@@ -142,27 +142,15 @@ fn profile_1_nibble_mode_writes_and_checks_the_data_ids_nibble() {
             .unwrap()
             .e2e
     };
+    // Elsewhere in the frame: in byte 7's low nibble, over no signal of its own.
+    let d = at_56(" SG_ D7 : 60|4@1+ (1,0) [0|15] \"\" B\n");
     assert_eq!(d7(&d), bsg_hil::dbc::E2eRole::None);
     let mut f = [0u8; 8];
     e2e::protect(&d.messages[0], &mut f, 3);
     assert_eq!((f[7] & 0x0F, f[1] & 0x0F), (0xB, 3));
     assert!(e2e::crc_ok(&d.messages[0], &f));
     // A 4-bit signal exactly there names the nibble: it is E2E's, and no role may bind it.
-    let dbc = DBC.replace(
-        " SG_ D7 : 56|8@1+ (1,0) [0|255] \"\" B\n",
-        " SG_ D7 : 56|4@1+ (1,0) [0|15] \"\" B\n",
-    );
-    let mut d = Database::from_bytes(Path::new("p.dbc"), dbc.as_bytes()).unwrap();
-    d.apply_e2e(&BTreeMap::from([(
-        "P".to_string(),
-        E2eConfig {
-            data_id: Some(0x0B01),
-            data_id_mode: Some(DataIdMode::Nibble),
-            data_id_nibble_bit: Some(56),
-            ..cfg(Scheme::AutosarP1)
-        },
-    )]))
-    .unwrap();
+    let d = at_56(" SG_ D7 : 56|4@1+ (1,0) [0|15] \"\" B\n");
     assert_eq!(d7(&d), bsg_hil::dbc::E2eRole::DataIdNibble);
 }
 

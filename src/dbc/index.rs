@@ -135,7 +135,7 @@ pub(super) struct Lookups<'a> {
     values: HashMap<(MessageId, &'a str), &'a [ValDescription]>,
     value_types: HashMap<(MessageId, &'a str), &'a SignalExtendedValueType>,
     extended_mux: HashSet<MessageId>,
-    mul_vals: &'a [can_dbc::ExtendedMultiplex],
+    mul_vals: HashMap<(MessageId, &'a str), &'a can_dbc::ExtendedMultiplex>,
     enums: HashMap<&'a str, &'a [String]>,
     definitions: HashMap<&'a str, &'a AttributeValueType>,
 }
@@ -153,7 +153,7 @@ impl<'a> Lookups<'a> {
                 .iter()
                 .map(|x| x.message_id)
                 .collect(),
-            mul_vals: &dbc.extended_multiplex,
+            mul_vals: HashMap::new(),
             enums: HashMap::new(),
             definitions: HashMap::new(),
         };
@@ -186,6 +186,11 @@ impl<'a> Lookups<'a> {
             l.value_types
                 .entry((t.message_id, t.signal_name.as_str()))
                 .or_insert(&t.signal_extended_value_type);
+        }
+        for x in &dbc.extended_multiplex {
+            l.mul_vals
+                .entry((x.message_id, x.signal_name.as_str()))
+                .or_insert(x);
         }
         for d in &dbc.attribute_definitions {
             if let AttributeDefinition::Message(n, t) | AttributeDefinition::Signal(n, t) = d {
@@ -268,14 +273,16 @@ impl<'a> Lookups<'a> {
         let [switch] = switches.as_slice() else {
             return false;
         };
+        // (A line for a signal the message lacks is refused once the file is read.)
         !cascaded
-            && self.mul_vals.iter().filter(|x| x.message_id == m.id).all(|x| {
-                let v = m.signals.iter().find(|s| s.name == x.signal_name).and_then(|s| {
-                    match s.multiplexer_indicator {
-                        I::MultiplexedSignal(v) => Some(v),
-                        _ => None,
-                    }
-                });
+            && m.signals.iter().all(|s| {
+                let Some(x) = self.mul_val(m.id, &s.name) else {
+                    return true;
+                };
+                let v = match s.multiplexer_indicator {
+                    I::MultiplexedSignal(v) => Some(v),
+                    _ => None,
+                };
                 x.multiplexor_signal_name == *switch
                     && matches!((v, x.mappings.as_slice()), (Some(v), [r]) if r.min_value == v && r.max_value == v)
             })
@@ -283,9 +290,7 @@ impl<'a> Lookups<'a> {
 
     /// The `SG_MUL_VAL_` line of a signal, if any.
     pub fn mul_val(&self, id: MessageId, signal: &str) -> Option<&'a can_dbc::ExtendedMultiplex> {
-        self.mul_vals
-            .iter()
-            .find(|x| x.message_id == id && x.signal_name == signal)
+        self.mul_vals.get(&(id, signal)).copied()
     }
 
     /// Whether an attribute is defined (`BA_DEF_`).

@@ -960,55 +960,55 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             ));
         }
     }
-    for a in &dbc.attribute_values_signal {
-        if !has_sig(&a.message_id, &a.signal_name) {
-            let raw = a.message_id.raw();
+    // Statements that name a signal: one for a signal the file does not have would drop what it
+    // carries without a word (an attribute, a value table, a float type, multiplexing).
+    // (message, signal, the statement's start before the ID, what it is, an attribute's name)
+    let named = dbc
+        .attribute_values_signal
+        .iter()
+        .map(|a| {
+            (
+                &a.message_id,
+                a.signal_name.as_str(),
+                "BA_",
+                "attribute",
+                Some(a.name.as_str()),
+            )
+        })
+        .chain(dbc.value_descriptions.iter().filter_map(|v| match v {
+            can_dbc::ValueDescription::Signal {
+                message_id, name, ..
+            } => Some((message_id, name.as_str(), "VAL_", "value table", None)),
+            _ => None,
+        }))
+        .chain(dbc.signal_extended_value_type_list.iter().map(|t| {
+            (
+                &t.message_id,
+                t.signal_name.as_str(),
+                "SIG_VALTYPE_",
+                "value type (SIG_VALTYPE_)",
+                None,
+            )
+        }))
+        .chain(dbc.extended_multiplex.iter().map(|x| {
+            (
+                &x.message_id,
+                x.signal_name.as_str(),
+                "SG_MUL_VAL_",
+                "multiplexing (SG_MUL_VAL_)",
+                None,
+            )
+        }));
+    for (id, sig, stmt, what, attr) in named {
+        if !has_sig(id, sig) {
+            let raw = id.raw();
+            let (stmt, what) = match attr {
+                Some(a) => (format!("{stmt} \"{a}\" SG_"), format!("{what} {a}")),
+                None => (stmt.to_string(), what.to_string()),
+            };
             return Err(invalid(
-                line_of(&format!("BA_ \"{}\" SG_ {raw} {}", a.name, a.signal_name)),
-                format!(
-                    "attribute {} for signal {} of message ID {raw}: there is no such signal",
-                    a.name, a.signal_name
-                ),
-            ));
-        }
-    }
-    for v in &dbc.value_descriptions {
-        if let can_dbc::ValueDescription::Signal {
-            message_id, name, ..
-        } = v
-        {
-            if !has_sig(message_id, name) {
-                let raw = message_id.raw();
-                return Err(invalid(
-                    line_of(&format!("VAL_ {raw} {name}")),
-                    format!("value table for signal {name} of message ID {raw}: there is no such signal"),
-                ));
-            }
-        }
-    }
-    // A float type for a signal that is not there would leave the real one decoded as an integer.
-    for t in &dbc.signal_extended_value_type_list {
-        if !has_sig(&t.message_id, &t.signal_name) {
-            let raw = t.message_id.raw();
-            return Err(invalid(
-                line_of(&format!("SIG_VALTYPE_ {raw} {}", t.signal_name)),
-                format!(
-                    "value type (SIG_VALTYPE_) for signal {} of message ID {raw}: there is no such signal",
-                    t.signal_name
-                ),
-            ));
-        }
-    }
-    // And SG_MUL_VAL_ for one: its multiplexing would be lost.
-    for x in &dbc.extended_multiplex {
-        if !has_sig(&x.message_id, &x.signal_name) {
-            let raw = x.message_id.raw();
-            return Err(invalid(
-                line_of(&format!("SG_MUL_VAL_ {raw} {}", x.signal_name)),
-                format!(
-                    "multiplexing (SG_MUL_VAL_) for signal {} of message ID {raw}: there is no such signal",
-                    x.signal_name
-                ),
+                line_of(&format!("{stmt} {raw} {sig}")),
+                format!("{what} for signal {sig} of message ID {raw}: there is no such signal"),
             ));
         }
     }
@@ -1369,20 +1369,22 @@ impl Database {
             let nibble_bit = (c.scheme == Scheme::AutosarP1
                 && c.data_id_mode == Some(e2e::DataIdMode::Nibble))
             .then(|| c.data_id_nibble_bit.unwrap_or(12));
-            if let Some(bit) = nibble_bit {
+            let nibble_signal = match nibble_bit {
                 // The nibble carries bits 8..11 of the data ID: bits 12..15 go nowhere.
-                if let Some(id) = c.data_id.filter(|&id| id > 0x0FFF) {
+                Some(_) if c.data_id.is_some_and(|id| id > 0x0FFF) => {
                     return Err((
                         key("data_id"),
                         format!(
-                            "{id:#06x}: data_id_mode \"nibble\" sends the low byte and one nibble \
-                             of the high byte, a 12-bit data ID (at most 0x0FFF)"
+                            "{:#06x}: data_id_mode \"nibble\" sends the low byte and one nibble \
+                             of the high byte, a 12-bit data ID (at most 0x0FFF)",
+                            c.data_id.unwrap_or(0)
                         ),
                     ));
                 }
-                nibble_place(m, bit, &[counter, crc])
-                    .map_err(|w| (key("data_id_nibble_bit"), w))?;
-            }
+                Some(bit) => nibble_place(m, bit, &[counter, crc])
+                    .map_err(|w| (key("data_id_nibble_bit"), w))?,
+                None => None,
+            };
             // The signals the scheme uses are not data: no role may bind them.
             for s in &mut m.signals {
                 if s.e2e != E2eRole::None {
@@ -1395,20 +1397,8 @@ impl Database {
             if let Some(i) = crc {
                 m.signals[i].e2e = E2eRole::Crc;
             }
-            if let Some(bit) = nibble_bit {
-                for s in &mut m.signals {
-                    if codec::bit_positions(
-                        s.start_bit.into(),
-                        s.size.into(),
-                        s.little_endian,
-                        m.size,
-                    )
-                    .is_some_and(|at| {
-                        at.len() == 4 && at.contains(&((bit / 8) as u16, (bit % 8) as u8))
-                    }) {
-                        s.e2e = E2eRole::DataIdNibble;
-                    }
-                }
+            if let Some(i) = nibble_signal {
+                m.signals[i].e2e = E2eRole::DataIdNibble;
             }
             m.counter = counter;
             m.crc = crc;
@@ -1433,8 +1423,9 @@ impl Database {
 
 /// Where profile 1's nibble mode may put the data ID's nibble in message `m`: 4 bits on a
 /// nibble boundary inside the frame, none of them another signal's but for a 4-bit signal
-/// exactly there (a DBC that names the nibble); the reason if not.
-fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<(), String> {
+/// exactly there (a DBC that names the nibble: returned), none of them the scheme's `e2e`
+/// signals; the reason if not.
+fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<Option<usize>, String> {
     if bit % 4 != 0 || bit + 4 > 8 * m.size as u32 {
         return Err(format!(
             "bit {bit}: the nibble's 4 bits start on a multiple of 4 inside the {}-byte frame \
@@ -1444,13 +1435,9 @@ fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<(), S
     }
     let (byte, lo) = ((bit / 8) as u16, (bit % 8) as u8);
     let mine = |&(b, k): &(u16, u8)| b == byte && (lo..lo + 4).contains(&k);
+    let mut named = None;
     for (i, s) in m.signals.iter().enumerate() {
-        let Some(at) =
-            codec::bit_positions(s.start_bit.into(), s.size.into(), s.little_endian, m.size)
-        else {
-            continue;
-        };
-        let shared = at.iter().filter(|p| mine(p)).count();
+        let shared = s.bits.iter().filter(|p| mine(p)).count();
         if shared > 0 && e2e.contains(&Some(i)) {
             return Err(format!(
                 "bits {bit}..{} hold {}, this message's E2E counter or checksum: the data ID's \
@@ -1459,7 +1446,7 @@ fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<(), S
                 s.name
             ));
         }
-        if shared > 0 && !(shared == 4 && at.len() == 4) {
+        if shared > 0 && !(shared == 4 && s.bits.len() == 4) {
             return Err(format!(
                 "bits {bit}..{} hold signal {}'s: the data ID's nibble needs them to itself (or \
                  a 4-bit signal exactly there)",
@@ -1467,8 +1454,11 @@ fn nibble_place(m: &MessageDef, bit: u32, e2e: &[Option<usize>]) -> Result<(), S
                 s.name
             ));
         }
+        if shared == 4 {
+            named = Some(i);
+        }
     }
-    Ok(())
+    Ok(named)
 }
 
 /// The parameters of schemes `crc8`, `crc16`, `crc32` and `sum` from a `[bus.e2e.<Message>]`
