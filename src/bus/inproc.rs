@@ -34,7 +34,8 @@ pub fn hub(n: usize, capacity: usize, timing: Option<(SimClock, i64)>) -> Vec<In
     for (from, tx_from) in tx.iter_mut().enumerate() {
         for (to, rx_to) in rx.iter_mut().enumerate() {
             if from != to {
-                let (p, c) = rtrb::RingBuffer::new(capacity.max(1));
+                let (mut p, mut c) = rtrb::RingBuffer::new(capacity.max(1));
+                prefault(&mut p, &mut c);
                 tx_from.push(p);
                 rx_to.push(c);
             }
@@ -54,6 +55,16 @@ pub fn hub(n: usize, capacity: usize, timing: Option<(SimClock, i64)>) -> Vec<In
             latency_ns,
         })
         .collect()
+}
+
+/// Writes every slot of a new ring once and empties it again, so its pages are mapped before
+/// the first cycle: a ring is allocated, not touched, and the first pass of frames through it
+/// would otherwise take a page fault every 4 KiB inside the loop (what `mlockall` and a
+/// prefaulted heap avoid in a real-time process).
+fn prefault(p: &mut rtrb::Producer<InFlight>, c: &mut rtrb::Consumer<InFlight>) {
+    let blank = (0, 0, Frame::new(0, false, &[]));
+    while p.push(blank).is_ok() {}
+    while c.pop().is_ok() {}
 }
 
 impl InprocBus {

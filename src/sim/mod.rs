@@ -423,6 +423,15 @@ impl runner::Sink<TraceRecord> for SplitTrace {
     }
 }
 
+/// Writes a vector's reserved capacity once, so its pages are mapped before the loop: reserved
+/// memory is only address space until first written, and the loop would otherwise take a page
+/// fault every 4 KiB of trace (what `mlockall` spares a real-time process).
+fn prefault<T: Copy + Default>(v: &mut Vec<T>) {
+    let n = v.len();
+    v.resize(v.capacity(), T::default());
+    v.truncate(n);
+}
+
 /// Runs the plant and ECU nodes through the runner on a simulated clock over an in-process bus
 /// (the real-time processes' loop, with time made exact); fills the recorder's trace with the
 /// plant's rows, the ECU's columns merged in. Returns the two loops' reports and the wall time.
@@ -474,6 +483,8 @@ fn run_link(
         ecu: Vec::with_capacity(rows(1.0 / s.ecu.cycle_s)),
     };
     trace.plant.reserve(rows(1.0 / s.sim.trace_period_s));
+    prefault(&mut trace.plant);
+    prefault(&mut trace.ecu);
     let mut events: Vec<Event> = Vec::with_capacity(256);
     let cfg = RunConfig {
         start_ns: 0,
