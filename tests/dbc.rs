@@ -361,7 +361,8 @@ fn hostile_dbc_files_are_errors_with_lines() {
     );
     expect_invalid(
         &format!("{head}BO_ 1 M: 8 A\nBO_ 1 N: 8 A\n"),
-        "defined twice",
+        // At the second definition, naming the first.
+        "test.dbc:6: message N: ID 0x1 defined twice (message M has it, line 5)",
     );
     expect_invalid(
         &format!("{head}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (1,0) [5|1] \"\" A\n"),

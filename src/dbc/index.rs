@@ -17,6 +17,8 @@ use can_dbc::{
 pub(super) struct LineIndex {
     /// Raw `BO_` ID → 1-based line (the first definition).
     pub messages: HashMap<u64, usize>,
+    /// Raw `BO_` ID → line of its second definition (a duplicate ID is reported there).
+    pub repeated_messages: HashMap<u64, usize>,
     /// (raw `BO_` ID, signal name) → line.
     pub signals: HashMap<(u64, String), usize>,
     /// (raw `BO_` ID, signal name) → line of its second definition.
@@ -56,7 +58,11 @@ impl LineIndex {
                 current = words.next().and_then(|id| id.parse().ok());
                 let name = words.next().unwrap_or("").trim_end_matches(':');
                 if let Some(id) = current {
-                    ix.messages.entry(id).or_insert(line);
+                    if ix.messages.contains_key(&id) {
+                        ix.repeated_messages.entry(id).or_insert(line);
+                    } else {
+                        ix.messages.insert(id, line);
+                    }
                     // CANdb++'s pseudo message for unassigned signals has ID 0xC0000000.
                     if ix.bad_id.is_none() && name != "VECTOR__INDEPENDENT_SIG_MSG" {
                         let fits = if id & EXTENDED_FLAG != 0 {

@@ -635,12 +635,17 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             ));
         }
         let key = id_key(id, extended);
-        if by_key.insert(key, messages.len()).is_some() {
+        if let Some(&first) = by_key.get(&key) {
+            let first: &MessageDef = &messages[first];
             return Err(invalid(
-                line,
-                format!("message {}: ID {id:#x} defined twice", m.name),
+                lines.repeated_messages.get(&raw_id).copied().unwrap_or(line),
+                format!(
+                    "message {}: ID {id:#x} defined twice (message {} has it, line {line})",
+                    m.name, first.name
+                ),
             ));
         }
+        by_key.insert(key, messages.len());
         if by_name.insert(m.name.clone(), messages.len()).is_some() {
             return Err(invalid(
                 line,
