@@ -601,3 +601,59 @@ fn a_safe_state_under_a_rate_limit_sends_zero_torque_at_once() {
         r.summary.warnings
     );
 }
+
+/// Faults on the same frames act in file order, each on what the one before it made: a corrupt
+/// bit inside a signal a later override rewrites is gone (the override re-encodes the signal and
+/// recomputes the checksum: a valid frame), while the same bit flipped after the override breaks
+/// the checksum. A drop ends the chain, so a delay after it never sees the frame. The README's
+/// "Several faults on one frame" says this; the gateway's `transform` runs the same loop.
+#[test]
+fn faults_on_the_same_frames_act_in_file_order() {
+    let (s, db) = scenario(&[]);
+    // TorqueAvail is bits 56..63 of INV_Status: bit 56 is its least significant bit.
+    let override_ =
+        "[[fault]]\nkind = \"override\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\n\
+                     at_s = 0.3\ncount = 3\nsignal = \"TorqueAvail\"\nvalue = 60.0\n";
+    let corrupt =
+        "[[fault]]\nkind = \"corrupt\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\n\
+                   at_s = 0.3\ncount = 3\nbits = [56]\n";
+    let ecu_rx = |text: &str| {
+        let r = run_text(&s, &db, text);
+        let c = counts(&r, false, "INV_Status");
+        (c.crc_error, c.counter_jump, rejected(&r, false))
+    };
+    // The frame after three lost ones comes four counts on, past max_delta_counter: a jump.
+    assert_eq!(
+        ecu_rx(&format!("{override_}{corrupt}")),
+        (3, 1, 4),
+        "override, then corrupt: three broken checksums"
+    );
+    assert_eq!(
+        ecu_rx(&format!("{corrupt}{override_}")),
+        (0, 0, 0),
+        "corrupt, then an override of the same signal: three valid frames"
+    );
+
+    // A drop ends the chain: the delay after it, over the same window, never meets a frame (with
+    // `count` it would act on the frames after the drop's: a count is of frames a fault acts on).
+    let drop = "[[fault]]\nkind = \"drop\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\n\
+                at_s = 0.3\nduration_s = 0.0025\n";
+    let delay = "[[fault]]\nkind = \"delay\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\n\
+                 at_s = 0.3\nduration_s = 0.0025\ndelay_s = 0.0004\n";
+    let events = |text: &str| {
+        let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+        let (_, fr) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+        let log = fr.unwrap().log;
+        let n = |kind: &str| {
+            log.entries
+                .iter()
+                .filter(|e| matches!(e, Entry::Event { what, .. } if *what == kind))
+                .count()
+        };
+        (n("drop"), n("delay"))
+    };
+    // Three status frames in the 2.5 ms window (1 ms cycle).
+    assert_eq!(events(&format!("{drop}{delay}")), (3, 0));
+    // Delayed first, then dropped: each frame meets both.
+    assert_eq!(events(&format!("{delay}{drop}")), (3, 3));
+}

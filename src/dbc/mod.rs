@@ -638,7 +638,11 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
         if let Some(&first) = by_key.get(&key) {
             let first: &MessageDef = &messages[first];
             return Err(invalid(
-                lines.repeated_messages.get(&raw_id).copied().unwrap_or(line),
+                lines
+                    .repeated_messages
+                    .get(&raw_id)
+                    .copied()
+                    .unwrap_or(line),
                 format!(
                     "message {}: ID {id:#x} defined twice (message {} has it, line {line})",
                     m.name, first.name

@@ -347,3 +347,25 @@ def test_a_wrong_counter_inject_is_never_the_next_counter(root, tmp_path):
         finally:
             for b in gw.bus.values():
                 b.shutdown()
+
+
+def test_faults_on_the_same_frames_act_in_file_order(root, tmp_path):
+    """As the offline hub (tests/faults_offline.rs, the same case): each fault works on what the
+    one before it made. A bit of TorqueReq flipped, then TorqueReq overridden: the override
+    rewrites the signal and the checksum, a valid frame; overridden, then flipped: a broken one."""
+    db = cantools.database.load_file(root / DBC)
+    m = db.get_message_by_name("ECU_TorqueReq")
+    spec = e2e.e2e_spec(m, db)
+    frames = torque_frames(db, 6)
+    ov = '[[fault]]\nkind = "override"\nmessage = "ECU_TorqueReq"\nat_s = 0\ncount = 3\nsignal = "TorqueReq"\nvalue = 12.5\n'
+    flip = '[[fault]]\nkind = "corrupt"\nmessage = "ECU_TorqueReq"\nat_s = 0\ncount = 3\nbits = [16]\n'
+
+    def verdicts(tag, text):
+        rc, got, _ = run_gateway(root, tmp_path, tag, text, frames)
+        assert rc == 0 and len(got) == 6, (rc, len(got))
+        return [(e2e.frame_crc(spec, bytes(g.data)) == g.data[spec.crc_byte],
+                 m.decode(bytes(g.data))["TorqueReq"]) for g in got[:3]]
+
+    assert verdicts("flip-then-ov", flip + ov) == [(True, 12.5)] * 3
+    broken = verdicts("ov-then-flip", ov + flip)
+    assert all(not ok and abs(abs(v - 12.5) - 0.01) < 1e-9 for ok, v in broken), broken  # bit 16: one LSB
