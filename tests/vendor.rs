@@ -297,3 +297,40 @@ fn a_loop_or_resolution_the_dbc_contradicts_is_warned_of() {
         .warnings;
     assert!(has(&w, "new speed every 2 of its cycles"), "{w:?}");
 }
+
+/// A DBC naming one node as the sender both of the command the ECU sends and of the status the
+/// plant sends: a warning naming both messages (the shipped mapping, VCU and MCU apart, has none).
+#[test]
+fn a_dbc_sender_on_both_sides_of_the_mapping_is_warned_of() {
+    let has = |w: &[String]| w.iter().any(|x| x.contains("as the sender of"));
+    let ok = sim::run(&load(&[]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary;
+    assert!(!has(&ok.warnings), "{:?}", ok.warnings);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // Windows-1252: replaced as bytes.
+    let text = std::fs::read(root.join("dbc/examples/acme_bsg48_mcu.dbc")).unwrap();
+    let (from, to) = (b"MCU_Command: 8 VCU", b"MCU_Command: 8 MCU");
+    let at = text.windows(from.len()).position(|w| w == from).unwrap();
+    let mut swapped = text.clone();
+    swapped[at..at + from.len()].copy_from_slice(to);
+    let dir = root.join("target/test-vendor-sender");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("acme_one_sender.dbc");
+    std::fs::write(&f, swapped).unwrap();
+    let set = format!(
+        "bus.dbc=[\"{}\", \"{}\"]",
+        root.join("dbc/bsg_p0.dbc").display(),
+        f.display()
+    );
+    let w = sim::run(&load(&[&set]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary
+        .warnings;
+    assert!(
+        w.iter().any(|x| x.contains(
+            "names MCU as the sender of MCU_Command (the ECU sends it) and of MCU_Status"
+        )),
+        "{w:?}"
+    );
+}

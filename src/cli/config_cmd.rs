@@ -43,7 +43,9 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<()> {
     // its [bus.e2e] and [bus.secoc], and the roles resolve against it.
     if s.bus.link == bsg_hil::config::LinkKind::Dbc {
         let db = s.load_dbc()?;
-        s.resolve_roles(&db)?;
+        for w in s.resolve_roles(&db)?.sender_warnings(&db) {
+            eprintln!("warning: {w}");
+        }
     }
     // File paths absolute: the output loads again wherever it is saved (they are resolved
     // against the file that names them, and this output is a file of its own).

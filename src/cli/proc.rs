@@ -97,6 +97,9 @@ fn load(args: &ProcArgs) -> anyhow::Result<Loaded> {
     let s = Scenario::load(&args.config, &args.set)?;
     let db = s.load_dbc()?;
     let roles = s.resolve_roles(&db)?;
+    for w in roles.sender_warnings(&db) {
+        tracing::warn!("{w}");
+    }
     let mut rt = s.rt.clone();
     if args.fifo.is_some() {
         rt.fifo_priority = args.fifo;

@@ -1052,6 +1052,34 @@ impl Resolved {
         v
     }
 
+    /// Where the DBC's senders (`BO_ ... : size SENDER`) contradict the roles: a node named as
+    /// the sender both of a message the ECU sends and of one the plant (the inverter, engine or
+    /// car) sends. One of the roles is then likely bound to a message of the wrong direction, or
+    /// the DBC's sender is wrong. A warning, not an error: many DBCs leave the sender as
+    /// `Vector__XXX` (not compared) or name one gateway for everything.
+    pub fn sender_warnings(&self, db: &Database) -> Vec<String> {
+        let sender_of = |mi: usize| {
+            db.messages[mi]
+                .transmitter
+                .as_deref()
+                .filter(|t| !t.is_empty() && !t.eq_ignore_ascii_case("Vector__XXX"))
+        };
+        let (ecu, plant) = (self.ecu_tx(), self.plant_tx());
+        let mut w = Vec::new();
+        for &e in &ecu {
+            let Some(node) = sender_of(e) else { continue };
+            if let Some(&p) = plant.iter().find(|&&p| sender_of(p) == Some(node)) {
+                w.push(format!(
+                    "the DBC names {node} as the sender of {} (the ECU sends it) and of {} (the plant \
+                     sends it): a role may be bound to a message of the other direction, or the \
+                     DBC's sender is wrong",
+                    db.messages[e].name, db.messages[p].name
+                ));
+            }
+        }
+        w
+    }
+
     /// Messages the plant sends.
     pub fn plant_tx(&self) -> Vec<usize> {
         self.tx_of(Sender::Plant)

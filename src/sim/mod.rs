@@ -970,7 +970,7 @@ fn dbc_link_warnings(
     db: &crate::dbc::Database,
     roles: &crate::node::Resolved,
 ) -> Vec<String> {
-    let mut w = Vec::new();
+    let mut w = roles.sender_warnings(db);
     let Some(b) = roles.get(crate::node::RoleId::BsgSpeed) else {
         return w;
     };
