@@ -58,10 +58,13 @@ impl LineIndex {
                 current = words.next().and_then(|id| id.parse().ok());
                 let name = words.next().unwrap_or("").trim_end_matches(':');
                 if let Some(id) = current {
-                    if ix.messages.contains_key(&id) {
-                        ix.repeated_messages.entry(id).or_insert(line);
-                    } else {
-                        ix.messages.insert(id, line);
+                    match ix.messages.entry(id) {
+                        Entry::Occupied(_) => {
+                            ix.repeated_messages.entry(id).or_insert(line);
+                        }
+                        Entry::Vacant(v) => {
+                            v.insert(line);
+                        }
                     }
                     // CANdb++'s pseudo message for unassigned signals has ID 0xC0000000.
                     if ix.bad_id.is_none() && name != "VECTOR__INDEPENDENT_SIG_MSG" {
