@@ -1156,3 +1156,58 @@ fn bench_refuses_what_it_would_ignore_and_fault_syntax_errors_have_a_line() {
         &["bad.toml: TOML syntax error at line 3, column 11"],
     );
 }
+
+/// Both stdout and stderr into a pipe whose reader has gone (`2>&1 | head -1`), with debug
+/// logging so stderr is written in the loop: exit 1 (the output closed), not a panic's 101,
+/// and no campaign scenario taken for a disagreement because its log could not be written.
+#[test]
+fn a_closed_stdout_and_stderr_is_exit_1_not_a_panic() {
+    use std::os::fd::{FromRawFd, OwnedFd};
+    let dir = tmpdir("closed-pipes");
+    for args in [
+        vec![
+            "sim",
+            "config/engine-start.toml",
+            "--faults",
+            "tests/faults/bad-crc.toml",
+        ],
+        vec![
+            "campaign",
+            "config/engine-start.toml",
+            "--count",
+            "3",
+            "--jobs",
+            "1",
+        ],
+    ] {
+        let mut fds = [0; 2];
+        // SAFETY: pipe(2) fills two new descriptors; each is owned once below.
+        assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
+        let (read, write) = unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) };
+        drop(read); // the reader is gone before the first line
+        let out = dir.join(args[0]);
+        let status = bin()
+            .args(&args)
+            .arg("--out")
+            .arg(&out)
+            .env("RUST_LOG", "debug")
+            .stdout(write.try_clone().unwrap())
+            .stderr(write)
+            .status()
+            .unwrap();
+        assert_eq!(status.code(), Some(1), "{args:?}");
+        if args[0] == "campaign" {
+            let seeds = std::fs::read_dir(&out)
+                .unwrap()
+                .filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .file_name()
+                        .to_string_lossy()
+                        .starts_with("seed-")
+                })
+                .count();
+            assert_eq!(seeds, 0, "no scenario disagreed");
+        }
+    }
+}

@@ -107,7 +107,7 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         },
         &|o: &Outcome| {
             save(o);
-            eprintln!(
+            crate::errln!(
                 "bsg-hil: campaign: scenario seed {} disagrees: {}\n  reproduce: {}  (file: {})",
                 o.seed,
                 o.problems.join("; "),

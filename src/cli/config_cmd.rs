@@ -44,7 +44,7 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<()> {
     if s.bus.link == bsg_hil::config::LinkKind::Dbc {
         let db = s.load_dbc()?;
         for w in s.resolve_roles(&db)?.sender_warnings(&db) {
-            eprintln!("warning: {w}");
+            crate::errln!("warning: {w}");
         }
     }
     // File paths absolute: the output loads again wherever it is saved (they are resolved

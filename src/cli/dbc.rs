@@ -116,14 +116,14 @@ pub fn check(files: &[PathBuf], as_json: bool) -> anyhow::Result<()> {
         // roles' check refuses it where a role needs those values).
         for m in &db.messages {
             if !m.size_on_the_wire_ok() {
-                eprintln!(
+                crate::errln!(
                     "{}: warning: {}: {} bytes is no CAN FD length (0-8, 12, 16, 20, 24, 32, 48, 64): a controller pads it, and a receiver sees another length (a role on it is refused)",
                     f.display(), m.name, m.size
                 );
             }
             for sd in &m.signals {
                 if let Some((lo, hi)) = sd.range_beyond_bits() {
-                    eprintln!(
+                    crate::errln!(
                         "{}: warning: {}.{}: its range [{}, {}] is wider than its {} bits carry ([{lo}, {hi}]): a value beyond them cannot be encoded",
                         f.display(), m.name, sd.name, sd.min, sd.max, sd.size
                     );
@@ -349,7 +349,7 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
             Err(e) => {
                 bad += 1;
                 if bad <= BAD_LINES_SHOWN {
-                    eprintln!("dbc decode: input line {n} skipped: {e}");
+                    crate::errln!("dbc decode: input line {n} skipped: {e}");
                 }
             }
         }
@@ -367,7 +367,7 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
         }
     }
     if bad > 0 {
-        eprintln!(
+        crate::errln!(
             "dbc decode: {decoded} frames decoded, {bad} input lines skipped (not frames; \
              --strict stops at the first)"
         );
@@ -451,7 +451,7 @@ fn exact(m: &MessageDef, s: &bsg_hil::dbc::SignalDef, x: f64, raw: bool) -> Resu
     // The division's own rounding error, and nothing more: 0.3 / 0.1 is 2.9999999999999996.
     let off_step = (r - nearest).abs() > 8.0 * f64::EPSILON * nearest.abs().max(1.0);
     if off_step && !integer {
-        eprintln!(
+        crate::errln!(
             "dbc encode: {}.{} = {x} sent as {} (its resolution is {})",
             m.name,
             s.name,

@@ -101,7 +101,7 @@ pub fn run(a: IdentifyArgs) -> anyhow::Result<()> {
                 ))
             })?;
             if bad > 0 {
-                eprintln!(
+                crate::errln!(
                     "bsg-hil: identify: {bad} rows of {} did not parse and were skipped",
                     f.display()
                 );

@@ -154,7 +154,7 @@ fn keygen(file: &std::path::Path) -> anyhow::Result<()> {
         })?;
     let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();
     writeln!(f, "{hex}").map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-    eprintln!("bsg-hil: wrote a new key to {} (mode 600)", file.display());
+    crate::errln!("bsg-hil: wrote a new key to {} (mode 600)", file.display());
     Ok(())
 }
 
@@ -166,6 +166,9 @@ fn init_logging(format: LogFormat) {
     let b = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_ansi(tty)
+        // A closed stderr (`2>&1 | head`): the subscriber would report it with `eprintln!`,
+        // which panics on the same closed stderr.
+        .log_internal_errors(false)
         .with_writer(std::io::stderr);
     let _ = match format {
         LogFormat::Human => b.with_target(false).try_init(),
@@ -182,10 +185,10 @@ pub fn main() -> ExitCode {
         Err(e) => {
             if is_broken_pipe(&e) {
                 // The reader went away (`| head`): what was asked was not all delivered.
-                eprintln!("bsg-hil: error: output closed before the end (broken pipe)");
+                crate::errln!("bsg-hil: error: output closed before the end (broken pipe)");
                 return ExitCode::from(1);
             }
-            eprintln!("bsg-hil: error: {e:#}");
+            crate::errln!("bsg-hil: error: {e:#}");
             if is_input_error(&e) {
                 ExitCode::from(2)
             } else {
@@ -237,6 +240,25 @@ fn run(cmd: Cmd, log: LogFormat) -> anyhow::Result<()> {
         Cmd::Monitor(a) => monitor::run(a),
         Cmd::Keygen { file } => keygen(&file),
     }
+}
+
+/// Prints a line to stderr, ignoring a closed stderr (`2>&1 | head`): a message nobody can read
+/// is no reason to panic, and the exit code still tells.
+#[macro_export]
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr().lock(), $($arg)*);
+    }};
+}
+
+/// [`errln`] without the newline.
+#[macro_export]
+macro_rules! errw {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stderr().lock(), $($arg)*);
+    }};
 }
 
 /// Prints a line to stdout, an error (not a panic) if stdout is closed.

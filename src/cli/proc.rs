@@ -321,7 +321,7 @@ fn arming_mode(a: &EcuArgs, spec: &BusSpec, s: &Scenario) -> anyhow::Result<Armi
                      --confirm {name} on a scripted bench"
                 )));
             }
-            eprint!(
+            crate::errw!(
                 "bsg-hil ecu: about to command torque into the inverter on {name}. \
                  Type the interface name to arm: "
             );

@@ -112,7 +112,7 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
                 Ok(o) => o,
                 Err(errs) => {
                     for e in &errs {
-                        eprintln!("bsg-hil: sweep: {e}");
+                        crate::errln!("bsg-hil: sweep: {e}");
                     }
                     let msg = format!(
                         "{} of the shard's {mine} points failed; no results written",

@@ -49,7 +49,7 @@ pub fn run(a: TuningArgs) -> anyhow::Result<()> {
     // Said beside the figures, on stderr (stdout stays JSON).
     for t in &v {
         if t.discrete_stable && t.stability_margin < params.ecu.min_stability_margin - 1e-9 {
-            eprintln!(
+            crate::errln!(
                 "bsg-hil: warning: the {} tuning's stability margin at the loop is {:.4}, below ecu.min_stability_margin = {}: arming refuses it on a bench",
                 t.kind.as_str(),
                 t.stability_margin,
