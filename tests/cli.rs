@@ -619,6 +619,44 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "acme_bsg48_mcu.dbc",
         ],
     );
+    // Without a map the bench's own codes would go out: the VAL_ table has no torque = 1.
+    fails_with_2(
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.inverter_mode=\"MCU_Command.MCU_ModeReq\"",
+        ],
+        &[
+            "inverter_mode",
+            "no `map`: the bench's own code 1 for `standby` would be used",
+            "give a `map`",
+        ],
+    );
+    // `side` on a torque would divide it by the belt ratio; `scale` on a code would be ignored.
+    fails_with_2(
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.torque_request={ signal = \"MCU_Command.MCU_TrqCmd\", scale = -1.0, side = \"crank\" }",
+        ],
+        &["torque_request", "`side = \"crank\"` is for speeds"],
+    );
+    fails_with_2(
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.inverter_mode={ signal = \"MCU_Command.MCU_ModeReq\", scale = 2.0, map = { off = 0, standby = 2, torque = 5, fault-reset = 7 } }",
+        ],
+        &["inverter_mode", "`scale` and `offset` do not apply"],
+    );
+    // A speed limit the signal cannot carry (0..30000 rpm) would be clamped on every frame.
+    fails_with_2(
+        &["sim", cfg, "--set", "envelope.max_bsg_speed_rpm=40000"],
+        &["speed_limit", "cannot carry [0, 40000] rpm"],
+    );
     // Arming that could never succeed: 20 cycles of 10 ms do not fit in 0.1 s.
     fails_with_2(
         &["sim", cfg, "--set", "arming.timeout_s=0.1"],

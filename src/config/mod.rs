@@ -271,6 +271,10 @@ impl Scenario {
         crate::node::roles::RoleContext {
             max_torque_nm: self.inverter.max_torque_nm,
             ratio: self.ratio(),
+            speed_limit_rpm: self
+                .envelope
+                .max_bsg_speed_rpm
+                .unwrap_or(self.safety.ecu_max_speed_rpm),
         }
     }
 

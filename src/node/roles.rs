@@ -121,6 +121,8 @@ pub enum Span {
     BsgSpeed,
     /// 0..7000 rpm.
     CrankSpeed,
+    /// 0 up to the speed limit the ECU sends.
+    SpeedLimit,
 }
 
 /// Named codes a role carries.
@@ -242,7 +244,7 @@ pub const ROLES: [RoleSpec; ROLE_COUNT] = [
         R::SpeedLimit,
         "speed_limit",
         S::Ecu,
-        P::Any,
+        P::SpeedLimit,
         C::None,
         true,
         "rpm",
@@ -778,6 +780,8 @@ pub struct RoleContext {
     pub max_torque_nm: f64,
     /// Belt ratio.
     pub ratio: f64,
+    /// The BSG speed limit the ECU sends (`speed_limit`), rpm.
+    pub speed_limit_rpm: f64,
 }
 
 impl Resolved {
@@ -872,6 +876,21 @@ impl Resolved {
                     ),
                 ));
             }
+            // `side` refers a speed to the crank; on anything else it would scale a torque or a
+            // code by the belt ratio without a word.
+            if b.side == Side::Crank && spec.unit != "rpm" {
+                return Err(err(
+                    dotted,
+                    "`side = \"crank\"` is for speeds (bsg_speed, crank_speed, speed_limit): this role is no speed".into(),
+                ));
+            }
+            // A code role is converted by its `map`; a scale or offset would be ignored.
+            if spec.codes != Codes::None && (b.scale != 1.0 || b.offset != 0.0) {
+                return Err(err(
+                    dotted,
+                    "this role carries codes: `scale` and `offset` do not apply (give the vendor's codes with `map`)".into(),
+                ));
+            }
             // Speeds referred to the crank: the bench's rpm at the BSG are ratio × the DBC's.
             let side = if b.side == Side::Crank {
                 ctx.ratio
@@ -957,6 +976,28 @@ impl Resolved {
                 // A state several codes map to is sent (by the plant playing the inverter) as
                 // the lowest of them.
                 codes[..n_codes].sort_by(|a, b| a.0.total_cmp(&b.0));
+            } else if spec.codes != Codes::None
+                && spec.codes != Codes::Command
+                && !sd.values.is_empty()
+            {
+                // Without a map the bench's own codes go on the bus as they are: each must be
+                // one the signal's value table names, or the inverter gets (or the ECU expects)
+                // a code its DBC does not have.
+                for &(n, c) in spec.codes.names() {
+                    let raw = ((f64::from(c) - sd.offset) / sd.factor).round();
+                    if !sd.values.iter().any(|(r, _)| *r as f64 == raw) {
+                        let table: Vec<String> =
+                            sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
+                        return Err(err(
+                            dotted,
+                            format!(
+                                "no `map`: the bench's own code {c} for `{n}` would be used, and {}'s value table has no {c} (VAL_: {}); give a `map` with the vendor's codes",
+                                sd.name,
+                                table.join(", ")
+                            ),
+                        ));
+                    }
+                }
             }
             let bd = Bound {
                 at: Role { msg, sig },
@@ -973,6 +1014,7 @@ impl Resolved {
                 Span::TorquePositive => Some((0.0, ctx.max_torque_nm)),
                 Span::BsgSpeed => Some((-7000.0 * ctx.ratio, 7000.0 * ctx.ratio)),
                 Span::CrankSpeed => Some((0.0, 7000.0)),
+                Span::SpeedLimit => Some((0.0, ctx.speed_limit_rpm)),
             };
             if let Some((lo, hi)) = span {
                 let (a, c) = (bd.to_dbc(lo), bd.to_dbc(hi));
