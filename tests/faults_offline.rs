@@ -657,3 +657,27 @@ fn faults_on_the_same_frames_act_in_file_order() {
     // Delayed first, then dropped: each frame meets both.
     assert_eq!(events(&format!("{delay}{drop}")), (3, 3));
 }
+
+/// A duplicate's copy must be rejected when it follows the frame it copies while its message is
+/// fresh at the receiver (an accepted copy there is a miss, as before); once the message has
+/// timed out the receiver's counter sync is dropped and the copy starts it anew: accepted, and
+/// no miss (a campaign at `--max-faults 100` called it one).
+#[test]
+fn a_duplicate_is_a_miss_only_where_its_repeat_had_to_be_rejected() {
+    let (s, db, sc, r, fr) = run("regress/duplicate-after-timeout", &[]);
+    let a = accounted(&s, &db, &sc, &r, &fr);
+    assert!(a.missed.is_empty());
+
+    let (s, db) = scenario(&[]);
+    let text =
+        "[[fault]]\nkind = \"duplicate\"\nmessage = \"ECU_TorqueReq\"\nat_s = 0.3\ncount = 3\n";
+    let sc = FaultScenario::parse(Path::new("x.toml"), text, &db).unwrap();
+    let (r, fr) = sim::run_with_faults(&s, s.ecu.tuning, Some(&sc)).unwrap();
+    let mut fr = fr.unwrap();
+    accounted(&s, &db, &sc, &r, &fr);
+    assert_eq!(counts(&r, true, "ECU_TorqueReq").counter_repeat, 3);
+    accept_first_rejection(&mut fr.verdicts[1]);
+    let a = account(&db, &sc, &fr.log, &fr.verdicts, 0.8, 2);
+    assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
+    assert!(a.missed[0].contains("duplicate"), "{:?}", a.missed);
+}

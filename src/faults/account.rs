@@ -215,6 +215,8 @@ pub fn account(
         }
         // The faults that disturb each message (a mask, and the last), and since when.
         let mut disturbed: Vec<Option<(Tag, f64)>> = vec![None; nm];
+        // When each message's last frame was accepted here.
+        let mut last_ok: Vec<Option<f64>> = vec![None; nm];
         let mut recent: Vec<(f64, usize)> = vec![(f64::NEG_INFINITY, 0); nm];
         let frames: Vec<(f64, u32, bool, Verdict, u8)> = verdicts[si]
             .iter()
@@ -329,6 +331,15 @@ pub fn account(
                     }
                     let mi = db.by_id(id, extended).map(|m| m.0);
                     let bad = !matches!(verdict, Verdict::Accepted);
+                    // Whether the message was fresh at the receiver before this frame: an
+                    // accepted frame within its timeout (as the monitor's poll judges it).
+                    let fresh = mi.is_some_and(|m| {
+                        let to = db.messages[m].timeout_s;
+                        matches!((last_ok[m], to), (Some(g), Some(to)) if t_s - g < to - 1e-9)
+                    });
+                    if let (Some(m), false) = (mi, bad) {
+                        last_ok[m] = Some(t_s);
+                    }
                     // A length, checksum or range rejection judges the bytes: only a fault that
                     // changed them (or made the frame) explains it; a delay, a drop, a flood
                     // never does.
@@ -385,7 +396,10 @@ pub fn account(
                                     acc.faults[g].accepted += 1;
                                     acc.faults[g].accepted_shared += u64::from(shared);
                                 }
-                                if tag.must_reject {
+                                // A copy repeats the counter of the frame before it: a
+                                // rejection while the message is fresh at the receiver (timed
+                                // out, the receiver starts its counter sync anew).
+                                if tag.must_reject || (tag.copy && fresh) {
                                     acc.missed.push(format!(
                                         "fault {f} ({}): {}",
                                         acc.faults[f].kind,

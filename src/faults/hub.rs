@@ -45,6 +45,13 @@ pub struct Tag {
     /// Its bytes are not what its sender sent (changed, forged, replayed): only then can a
     /// content rejection (length, checksum, range) be a fault's doing.
     pub changed: bool,
+    /// A duplicate's copy of a message with a counter, handed to its receiver right after the
+    /// frame it copies (the delivery checks the frame before it: something else in between,
+    /// e.g. a replayed frame under a flood's reordering, moves the receiver's counter, and the
+    /// copy may then be taken, as an AUTOSAR receiver would). It repeats that frame's counter:
+    /// a rejection, unless the message had timed out at the receiver, whose counter sync is
+    /// then dropped and the next frame starts it anew (the account checks that).
+    pub copy: bool,
 }
 
 impl Tag {
@@ -56,6 +63,7 @@ impl Tag {
             must_reject,
             sent_ns,
             changed: true,
+            copy: false,
         }
     }
 }
@@ -181,6 +189,8 @@ struct State {
     scratch: Vec<(f64, (Side, Frame, Tag, i64))>,
     /// Floods: (fault, start, end), ns.
     floods: Vec<(usize, i64, i64)>,
+    /// The last frame of each message delivered to each side: (side, ID, extended).
+    last_delivered: HashMap<(usize, u32, bool), Frame>,
 }
 
 /// One side's bus endpoint.
@@ -283,6 +293,7 @@ pub fn hub(
             .filter(|(_, f)| matches!(f.kind, Kind::Flood { .. }))
             .map(|(i, f)| (i, ns(f.at_s), ns(f.at_s + f.duration_s.unwrap_or(0.0))))
             .collect(),
+        last_delivered: HashMap::new(),
     };
     let st = Rc::new(RefCell::new(st));
     (
@@ -317,7 +328,11 @@ impl Bus for Endpoint {
             let Some(Reverse(x)) = q.pop() else {
                 return Ok(None);
             };
-            let (frame, tag) = x.item;
+            let (frame, mut tag) = x.item;
+            // A duplicate's copy counts as one only right after the frame it copies.
+            let key = (self.side.index(), frame.id, frame.extended);
+            let before = st.last_delivered.insert(key, frame);
+            tag.copy &= before.is_some_and(|b| b.len == frame.len && b.data == frame.data);
             st.log.entries.push(Entry::Delivered {
                 t_s: now as f64 * 1e-9,
                 to: self.side,
@@ -593,7 +608,7 @@ impl State {
                     let copies: Vec<_> = out
                         .iter()
                         .map(|&(d, fr, mut tag, _)| {
-                            tag.must_reject |= has_counter;
+                            tag.copy |= has_counter;
                             (d, fr, tag, true)
                         })
                         .collect();
@@ -614,7 +629,8 @@ impl State {
             for e in &mut out {
                 e.1 = frame;
                 e.2.changed = changed;
-                e.2.must_reject = bad || (e.3 && has_counter);
+                e.2.must_reject = bad;
+                e.2.copy = e.3 && has_counter;
             }
         }
         out.extend(released);

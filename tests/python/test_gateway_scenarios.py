@@ -110,7 +110,7 @@ def test_the_offline_gateway_refuses_the_same_scenarios(bsg_hil, root, tmp_path,
 
 def test_the_shipped_fault_scenarios_load(root):
     db = cantools.database.load_file(root / DBC)
-    files = sorted((root / "tests" / "faults").glob("*.toml"))
+    files = sorted((root / "tests" / "faults").rglob("*.toml"))
     assert len(files) >= 10
     for f in files:
         gateway.load_scenario(f, db)
