@@ -155,20 +155,27 @@ fn run_sim(
                 // As the gateway: a fault that could not happen voids the run.
                 anyhow::bail!("the fault scenario could not run as written, the run is void: {f}");
             }
-            if !acc.inert.is_empty() {
-                anyhow::bail!(
-                    "the fault scenario did not act as written, the run tests nothing of it: {}",
-                    acc.inert.join("; ")
-                );
-            }
+            // Both told when both hold: a campaign's saved scenario (random draws, some of
+            // which may never act) is run here to reproduce its disagreement, which must not
+            // hide behind the inert faults.
+            let mut why = Vec::new();
             if !acc.ok() {
                 // As `campaign`: a rejection no fault explains, a frame a fault guaranteed
                 // to be rejected accepted, a fault undetected for no accepted reason.
-                anyhow::bail!(
+                why.push(format!(
                     "the fault account has {} problem(s) (above; {}/faults-account.json)",
                     acc.problems().len(),
                     dir.display()
-                );
+                ));
+            }
+            if !acc.inert.is_empty() {
+                why.push(format!(
+                    "the fault scenario did not act as written, the run tests nothing of it: {}",
+                    acc.inert.join("; ")
+                ));
+            }
+            if !why.is_empty() {
+                anyhow::bail!("{}", why.join("; and "));
             }
         }
         runs.push(r);
