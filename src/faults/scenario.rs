@@ -269,8 +269,13 @@ fn kind_keys(kind: &str) -> Option<(&'static [&'static str], &'static [&'static 
             &["message", "direction", "replay_after_s", "every_s"],
             &["duration_s", "probability"],
         ),
-        "flood" => (&["direction", "id", "dlc", "load"], &[]),
-        "random" => (&["direction", "rate_hz", "ids"], &[]),
+        // A source on the wire, not frames to pick from: no `probability` (and a flood lasts
+        // its `duration_s`, no `count`).
+        "flood" => (
+            &["direction", "id", "dlc", "load"],
+            &["count", "probability"],
+        ),
+        "random" => (&["direction", "rate_hz", "ids"], &["probability"]),
         _ => return None,
     })
 }

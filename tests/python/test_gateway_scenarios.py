@@ -54,6 +54,10 @@ MALFORMED = [
     ('[bus]\nbitrate = -1\n', "key 'bitrate'"),
     ('[bus]\nbitrate = 500000\nspeed = 1\n', "key 'speed'"),
     ('[[fault]]\nkind = "random"\nat_s = 0.1\nrate_hz = 100\n', "key 'duration_s'"),
+    # Sources on the wire, not frames to pick from: a probability would be ignored.
+    ('[[fault]]\nkind = "random"\nat_s = 0.1\nrate_hz = 100\ncount = 5\nprobability = 0.5\n', "key 'probability': unknown for random"),
+    ('[bus]\nbitrate = 500000\n[[fault]]\nkind = "flood"\nat_s = 0.1\nload = 0.5\nduration_s = 0.1\nprobability = 0.5\n', "key 'probability': unknown for flood"),
+    ('[bus]\nbitrate = 500000\n[[fault]]\nkind = "flood"\nat_s = 0.1\nload = 0.5\ncount = 3\n', "key 'count': unknown for flood"),
     ('[[fault]]\nkind = "replay"\nmessage = "ECU_TorqueReq"\nat_s = 0.1\nreplay_after_s = 0\n', "key 'replay_after_s'"),
     ('[[fault]]\nkind = "reorder"\nmessage = "INV_Status"\nat_s = 0.1\nsignal = "BsgSpeed"\n', "key 'signal': unknown for reorder"),
     ('[fault]\nkind = "drop"\n', "array of tables"),

@@ -30,7 +30,7 @@ arbitration (lowest ID first); a frame refused by a full node queue is lost and 
 | ``direction`` | ``a_to_b`` or ``b_to_a``; default: both (``inject``, ``replay``, ``flood``, ``random``: ``to_b`` or ``to_a``) |
 | ``at_s`` | start, seconds after the first frame (required) |
 | ``duration_s`` / ``count`` | how long / how many frames (default: one frame; not both) |
-| ``probability``, ``seed`` | apply to each matching frame with this probability (default 1); the seed of the fault's random draws |
+| ``probability``, ``seed`` | apply to each matching frame with this probability (default 1; not for ``inject``, ``replay``, ``flood``, ``random``); the seed of the fault's random draws |
 | ``bits`` | for ``corrupt``: a list of bit positions to flip (``[0, 17]``, each below 8 × the message's length), or a number of random bits flipped per frame, drawn from ``seed`` (default ``[17]``) |
 | ``delay_s`` | for ``delay`` (0 < d ≤ 10) |
 | ``every_s`` | for ``inject``, ``replay``: repeat period (with ``count``) |
@@ -125,7 +125,9 @@ REQUIRED = {
     "flood": ("load", "duration_s"), "random": ("rate_hz",),
 }
 # Common keys a kind has no use for (an injector repeats by count and every_s, always).
-NOT_FOR = {"inject": ("duration_s", "probability"), "replay": ("duration_s", "probability")}
+NOT_FOR = {"inject": ("duration_s", "probability"), "replay": ("duration_s", "probability"),
+           # Sources on the wire, not frames to pick from (a flood lasts its duration_s).
+           "flood": ("count", "probability"), "random": ("probability",)}
 # Kinds that work on the message's E2E counter or checksum.
 NEEDS_E2E = {"bad_crc", "counter_freeze", "counter_jump"}
 KINDS = set(KIND_KEYS)
