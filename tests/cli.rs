@@ -1,7 +1,7 @@
 //! The binary as a user meets it: outputs of `sim`, and bad configuration → exit 2 with the
 //! file and key named, never a panic.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn bin() -> Command {
@@ -796,24 +796,57 @@ fn the_printed_scenario_loads_again_from_anywhere_and_bad_roles_are_refused() {
 #[test]
 fn a_fault_scenario_that_never_acts_fails_the_run() {
     // tests/faults/bad-crc.toml corrupts ECU_TorqueReq; on the vendor inverter's bus the ECU
-    // sends the vendor's request message instead, so the fault has no frame to act on. The
-    // run tests nothing of it: exit 1, the fault and the message named (it passed with exit 0
-    // and "0 events" before). On the bench's own bus it acts and the run passes.
+    // sends the vendor's request message instead, so the fault has no frame to act on. Found
+    // before the run (exit 2, file, fault and key named; it passed with exit 0 and "0 events"
+    // once, then failed only after the run). On the bench's own bus it acts and the run passes.
     let d = tmpdir("inert");
-    let sim = |cfg: &str, out: &str, code: i32| {
+    let sim = |cfg: &str, faults: &Path, out: &str, code: i32| {
         stderr_of(
             code,
             bin()
-                .args(["sim", cfg, "--faults", "tests/faults/bad-crc.toml", "--out"])
+                .args(["sim", cfg, "--faults"])
+                .arg(faults)
+                .arg("--out")
                 .arg(d.join(out)),
         )
     };
-    let err = sim("config/vendor-inverter.toml", "vendor", 1);
+    let bad_crc = Path::new("tests/faults/bad-crc.toml");
+    let err = sim("config/vendor-inverter.toml", bad_crc, "vendor", 2);
     assert!(
-        err.contains("fault 0 (bad_crc of ECU_TorqueReq") && err.contains("never acted"),
+        err.contains(
+            "bad-crc.toml: fault 0 (bad_crc): key 'message': ECU_TorqueReq is sent by neither node"
+        ),
         "{err}"
     );
-    sim("config/engine-start.toml", "bench", 0);
+    sim("config/engine-start.toml", bad_crc, "bench", 0);
+    // A direction that never carries the message, and a start after the run's end.
+    for (text, needle) in [
+        (
+            "[[fault]]\nkind = \"drop\"\nmessage = \"INV_Status\"\ndirection = \"a_to_b\"\nat_s = 0.1\n",
+            "fault 0 (drop): key 'direction': INV_Status is sent by the plant (side B, b_to_a)",
+        ),
+        (
+            "[[fault]]\nkind = \"replay\"\nmessage = \"INV_Status\"\ndirection = \"to_b\"\nat_s = 0.1\n",
+            "fault 0 (replay): key 'direction': INV_Status is sent by the plant",
+        ),
+        (
+            "[[fault]]\nkind = \"drop\"\nmessage = \"INV_Status\"\nat_s = 5\n",
+            "fault 0 (drop): key 'at_s': 5 s is at or after the end of the run (scenario.duration_s = 0.8 s)",
+        ),
+    ] {
+        let f = d.join("never.toml");
+        std::fs::write(&f, text).unwrap();
+        let err = sim("config/engine-start.toml", &f, "never", 2);
+        assert!(err.contains(needle), "{err}");
+    }
+    // Injectors send frames of their own: any direction, any message.
+    let f = d.join("inject.toml");
+    std::fs::write(
+        &f,
+        "[[fault]]\nkind = \"inject\"\nmessage = \"INV_Status\"\ndirection = \"to_a\"\nat_s = 0.1\n",
+    )
+    .unwrap();
+    sim("config/engine-start.toml", &f, "inject", 0);
 }
 
 #[test]

@@ -500,6 +500,74 @@ impl FaultScenario {
     }
 }
 
+impl FaultScenario {
+    /// Checks the faults against the run they will act in, before it starts: a fault that
+    /// starts at or after the run's end, a forwarding fault (or a replay's capture) on a
+    /// message its direction never carries, or on one neither node sends, would never act, and
+    /// the run would be void only after it. `a_sends` / `b_sends`: the messages the ECU's side
+    /// (A) and the plant's (B) send.
+    pub fn check_run(
+        &self,
+        db: &Database,
+        duration_s: f64,
+        a_sends: &[usize],
+        b_sends: &[usize],
+    ) -> Result<(), ScenarioError> {
+        let file = self.file.display().to_string();
+        for (i, f) in self.faults.iter().enumerate() {
+            let err = |key: &str, message: String| ScenarioError {
+                file: file.clone(),
+                place: format!("fault {i} ({}): ", f.kind.name()),
+                key: key.into(),
+                message,
+            };
+            if f.at_s >= duration_s {
+                return Err(err(
+                    "at_s",
+                    format!(
+                        "{} s is at or after the end of the run (scenario.duration_s = {duration_s} s): the fault would never act",
+                        f.at_s
+                    ),
+                ));
+            }
+            let Some(mi) = f.message else { continue };
+            let name = &db.messages[mi].name;
+            let by_a = a_sends.contains(&mi);
+            let by_b = b_sends.contains(&mi);
+            // Which frames of the message the fault meets: forwarded ones in `direction` (both
+            // when not given); a replay captures those sent towards `send_to`.
+            let dirs: Vec<Dir> = match (&f.kind, f.direction) {
+                (Kind::Replay { .. }, _) => vec![f.send_to.inbound()],
+                (k, _) if k.is_injector() => continue,
+                (_, Some(d)) => vec![d],
+                (_, None) => vec![Dir::AToB, Dir::BToA],
+            };
+            if !dirs.iter().any(|d| match d {
+                Dir::AToB => by_a,
+                Dir::BToA => by_b,
+            }) {
+                let who = match (by_a, by_b) {
+                    (true, _) => "the ECU (side A, a_to_b)",
+                    (_, true) => "the plant (side B, b_to_a)",
+                    _ => "neither node in this run (no role of the scenario's is in it)",
+                };
+                // Sent by the other side: the direction is wrong; by neither: the message.
+                let replay = matches!(f.kind, Kind::Replay { .. });
+                let key = if (by_a || by_b) && (f.direction.is_some() || replay) {
+                    "direction"
+                } else {
+                    "message"
+                };
+                return Err(err(
+                    key,
+                    format!("{name} is sent by {who}: the fault would never meet a frame of it"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 fn fault(
     file: &str,
     i: usize,

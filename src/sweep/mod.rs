@@ -167,6 +167,17 @@ fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, Vec<SweepError>> {
                     let db = scenario.load_dbc().map_err(|e| fault_err(e.to_string()))?;
                     let sc = crate::faults::FaultScenario::load(&file, &db)
                         .map_err(|e| fault_err(e.to_string()))?;
+                    // As `sim --faults`: a fault that could never act fails the point now.
+                    let roles = scenario
+                        .resolve_roles(&db)
+                        .map_err(|e| fault_err(e.to_string()))?;
+                    sc.check_run(
+                        &db,
+                        scenario.scenario.duration_s,
+                        &roles.ecu_tx(),
+                        &roles.plant_tx(),
+                    )
+                    .map_err(|e| fault_err(e.to_string()))?;
                     Some((db, sc))
                 }
             };

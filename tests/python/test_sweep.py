@@ -179,13 +179,14 @@ def test_bad_grids_and_points_stop_before_any_run(bsg_hil, root, tmp_path):
 
 def test_a_fault_file_that_tests_nothing_fails_its_point(bsg_hil, root, tmp_path):
     # bad-crc.toml breaks ECU_TorqueReq, which the vendor's ECU does not send: as `sim --faults`,
-    # the point fails (exit 1) naming the fault, instead of a row "accounted" with 0 events.
+    # the point fails before it runs (exit 2) naming the fault, instead of a row "accounted"
+    # with 0 events.
     g = tmp_path / "g.toml"
     g.write_text(f'[[axis]]\nkey = "faults"\nvalues = ["{root}/tests/faults/bad-crc.toml"]\n')
     p = subprocess.run([str(bsg_hil), "sweep", "config/vendor-inverter.toml", "--grid", str(g), "--out", str(tmp_path / "o")],
                        cwd=root, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 1, p.stdout + p.stderr
-    assert "bad-crc.toml" in p.stderr and "never acted" in p.stderr and "ECU_TorqueReq" in p.stderr, p.stderr
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "bad-crc.toml" in p.stderr and "would never meet a frame" in p.stderr and "ECU_TorqueReq" in p.stderr, p.stderr
     assert not (tmp_path / "o" / "results.csv").exists()
 
 
