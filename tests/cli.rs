@@ -348,6 +348,55 @@ fn dbc_encode_refuses_what_it_would_not_send_as_given() {
         String::from_utf8_lossy(&out.stdout).trim(),
         "001#0020000000000002"
     );
+    // The bench network's E2E: a checksum given is refused (it is computed; it was dropped
+    // without a word), a counter taken; a value past the range is refused without first being
+    // reported "sent as"; a value between steps is reported on the grid's decimals.
+    let enc = |args: &[&str]| {
+        let mut a = vec!["dbc", "encode", "--dbc", "dbc/bsg_p0.dbc", "ECU_TorqueReq"];
+        a.extend_from_slice(args);
+        bin().args(&a).output().unwrap()
+    };
+    fails_with_2(
+        &[
+            "dbc",
+            "encode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "ECU_TorqueReq",
+            "CRC=5",
+        ],
+        &["ECU_TorqueReq.CRC is computed by the message's E2E scheme"],
+    );
+    assert!(enc(&["Counter=3"]).status.success());
+    let out = enc(&["TorqueReq=-100.005"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("outside the DBC range") && !err.contains("sent as"),
+        "{err}"
+    );
+    let out = enc(&["TorqueReq=12.344"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("TorqueReq = 12.344 sent as 12.34 (its resolution is 0.01)"),
+        "{err}"
+    );
+    // A message in none of a merged scenario's DBC files names them all.
+    fails_with_2(
+        &[
+            "dbc",
+            "encode",
+            "--config",
+            "config/vendor-inverter.toml",
+            "MCU_Comand",
+        ],
+        &[
+            "no message `MCU_Comand` in",
+            "bsg_p0.dbc + ",
+            "acme_bsg48_mcu.dbc",
+        ],
+    );
 }
 
 #[test]

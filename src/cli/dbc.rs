@@ -376,7 +376,11 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
 }
 
 /// Parses `SIGNAL=VALUE` (a number, or a value-table label).
-fn signal_value(m: &MessageDef, arg: &str, raw: bool) -> Result<(usize, f64), UsageError> {
+fn signal_value(
+    m: &MessageDef,
+    arg: &str,
+    raw: bool,
+) -> Result<(usize, f64, Option<String>), UsageError> {
     let (name, v) = arg
         .split_once('=')
         .ok_or_else(|| UsageError(format!("`{arg}`: expected SIGNAL=VALUE")))?;
@@ -394,9 +398,19 @@ fn signal_value(m: &MessageDef, arg: &str, raw: bool) -> Result<(usize, f64), Us
             )));
         }
     }
+    // The checksum (and profile 1's data ID nibble) is computed over the frame: a value given
+    // for it would be dropped without a word. The counter is taken as given.
+    if !raw && !matches!(s.e2e, E2eRole::None | E2eRole::Counter) {
+        return Err(UsageError(format!(
+            "{}.{name} is computed by the message's E2E scheme, not taken as given (--raw \
+             writes every value as given)",
+            m.name
+        )));
+    }
+    let mut note = None;
     let value = match v.parse::<f64>() {
         Ok(x) => {
-            exact(m, s, x, raw)?;
+            note = exact(m, s, x, raw)?;
             x
         }
         Err(_) => {
@@ -414,7 +428,22 @@ fn signal_value(m: &MessageDef, arg: &str, raw: bool) -> Result<(usize, f64), Us
             raw as f64 * s.factor + s.offset
         }
     };
-    Ok((i, value))
+    Ok((i, value, note))
+}
+
+/// A value on a signal's grid, with as many decimals as its factor and offset have (12.35, not
+/// 12.350000000000009).
+fn on_grid(s: &bsg_hil::dbc::SignalDef, v: f64) -> String {
+    let decimals = |x: f64| {
+        (0..=15)
+            .find(|&d| {
+                let y = x.abs() * 10f64.powi(d);
+                (y - y.round()).abs() <= 1e-9 * y.max(1.0)
+            })
+            .unwrap_or(15)
+    };
+    let d = decimals(s.factor).max(decimals(s.offset)) as usize;
+    format!("{v:.d$}")
 }
 
 /// Whether a signal's value table is its whole meaning (an enumeration: no unit, raw = physical)
@@ -439,9 +468,14 @@ fn enumerated(s: &bsg_hil::dbc::SignalDef) -> bool {
 /// and offset whole numbers: counts, codes, modes), or (unless `raw`) no code of an enumerated
 /// signal's value table. A scaled physical signal (0.01 N m per bit) takes the nearest step, as
 /// on the bus, and says so on stderr. Range and finiteness are the codec's checks.
-fn exact(m: &MessageDef, s: &bsg_hil::dbc::SignalDef, x: f64, raw: bool) -> Result<(), UsageError> {
+fn exact(
+    m: &MessageDef,
+    s: &bsg_hil::dbc::SignalDef,
+    x: f64,
+    raw: bool,
+) -> Result<Option<String>, UsageError> {
     if !x.is_finite() || matches!(s.kind, ValueKind::Float32 | ValueKind::Float64) {
-        return Ok(());
+        return Ok(None);
     }
     let r = (x - s.offset) / s.factor;
     let nearest = r.round();
@@ -450,14 +484,16 @@ fn exact(m: &MessageDef, s: &bsg_hil::dbc::SignalDef, x: f64, raw: bool) -> Resu
     let integer = s.factor.fract() == 0.0 && s.offset.fract() == 0.0;
     // The division's own rounding error, and nothing more: 0.3 / 0.1 is 2.9999999999999996.
     let off_step = (r - nearest).abs() > 8.0 * f64::EPSILON * nearest.abs().max(1.0);
+    let mut note = None;
     if off_step && !integer {
-        crate::errln!(
+        // Told once the frame is encoded (a value the range refuses is not "sent as").
+        note = Some(format!(
             "dbc encode: {}.{} = {x} sent as {} (its resolution is {})",
             m.name,
             s.name,
-            nearest * s.factor + s.offset,
+            on_grid(s, nearest * s.factor + s.offset),
             s.factor
-        );
+        ));
     } else if off_step {
         let (lo, hi) = (r.floor(), r.ceil());
         return Err(UsageError(format!(
@@ -479,7 +515,7 @@ fn exact(m: &MessageDef, s: &bsg_hil::dbc::SignalDef, x: f64, raw: bool) -> Resu
             codes.join(", ")
         )));
     }
-    Ok(())
+    Ok(note)
 }
 
 /// `dbc encode`: one frame in candump format. Unnamed signals are 0; the E2E counter is the given
@@ -490,14 +526,16 @@ pub fn encode(
     assignments: &[String],
     raw: bool,
 ) -> anyhow::Result<()> {
-    let dbc = &db.file;
-    let (_, m) = db
-        .by_name(message)
-        .ok_or_else(|| UsageError(format!("no message `{message}` in {}", dbc.display())))?;
+    let (_, m) = db.by_name(message).ok_or_else(|| {
+        let files: Vec<String> = db.files.iter().map(|f| f.display().to_string()).collect();
+        UsageError(format!("no message `{message}` in {}", files.join(" + ")))
+    })?;
     let mut vals = vec![0.0; m.signals.len()];
     let mut given = Vec::new();
+    let mut notes = Vec::new();
     for a in assignments {
-        let (i, v) = signal_value(m, a, raw)?;
+        let (i, v, note) = signal_value(m, a, raw)?;
+        notes.extend(note);
         if given.contains(&i) {
             return Err(
                 UsageError(format!("{}.{}: given twice", m.name, m.signals[i].name)).into(),
@@ -517,6 +555,9 @@ pub fn encode(
     }
     let mut data = [0u8; 64];
     codec::encode(m, &vals, &mut data).map_err(|e| UsageError(describe(m, e)))?;
+    for n in notes {
+        crate::errln!("{n}");
+    }
     if !raw && m.e2e.scheme != e2e::Scheme::None {
         let counter = m.counter.map_or(0, |i| vals[i] as u8);
         let modulus = e2e::counter_modulus(m);
