@@ -334,3 +334,28 @@ fn a_dbc_sender_on_both_sides_of_the_mapping_is_warned_of() {
         "{w:?}"
     );
 }
+
+/// The vendor's DBC declares no E2E: without `[bus.e2e]` its torque request and speed go out
+/// unprotected, which the run warns of, naming the table to write (the shipped mapping has it,
+/// and no warning).
+#[test]
+fn a_torque_loop_without_e2e_is_warned_of() {
+    let has = |w: &[String], m: &str| {
+        w.iter().any(|x| {
+            x.contains(&format!("{m} carries")) && x.contains("no E2E counter or checksum")
+        })
+    };
+    let ok = sim::run(&load(&[]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary;
+    assert!(!has(&ok.warnings, "MCU_Command"), "{:?}", ok.warnings);
+    let w = sim::run(&load(&["bus.e2e={}"]), TuningKind::ActiveDamping)
+        .unwrap()
+        .summary
+        .warnings;
+    assert!(has(&w, "MCU_Command") && has(&w, "MCU_Status1"), "{w:?}");
+    assert!(
+        w.iter().any(|x| x.contains("[bus.e2e.MCU_Command]")),
+        "{w:?}"
+    );
+}

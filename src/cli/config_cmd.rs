@@ -43,7 +43,12 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<()> {
     // its [bus.e2e] and [bus.secoc], and the roles resolve against it.
     if s.bus.link == bsg_hil::config::LinkKind::Dbc {
         let db = s.load_dbc()?;
-        for w in s.resolve_roles(&db)?.sender_warnings(&db) {
+        let roles = s.resolve_roles(&db)?;
+        for w in roles
+            .sender_warnings(&db)
+            .into_iter()
+            .chain(roles.e2e_warnings(&db))
+        {
             crate::errln!("warning: {w}");
         }
     }

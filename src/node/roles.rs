@@ -1122,6 +1122,35 @@ impl Resolved {
         w
     }
 
+    /// The torque loop's messages (the torque request and the speed feedback) without any E2E
+    /// protection: no counter and no checksum (no `[bus.e2e.<Message>]` for a vendor's DBC, no
+    /// E2E attributes in the bench's). A frozen or corrupt frame of such a message is caught
+    /// only by its timeout and range checks: a warning, since some inverters have none.
+    pub fn e2e_warnings(&self, db: &Database) -> Vec<String> {
+        let mut w = Vec::new();
+        let mut seen = Vec::new();
+        for (r, what) in [
+            (RoleId::TorqueRequest, "the torque request"),
+            (RoleId::BsgSpeed, "the BSG speed"),
+        ] {
+            let Some(b) = self.get(r) else { continue };
+            let m = &db.messages[b.at.msg];
+            if seen.contains(&b.at.msg) {
+                continue;
+            }
+            seen.push(b.at.msg);
+            if m.counter.is_none() && m.e2e.scheme == crate::dbc::e2e::Scheme::None {
+                w.push(format!(
+                    "{} carries {what} with no E2E counter or checksum (give its scheme in \
+                     [bus.e2e.{}]): a frozen or corrupt frame is caught only by its timeout and \
+                     range",
+                    m.name, m.name
+                ));
+            }
+        }
+        w
+    }
+
     /// Messages the plant sends.
     pub fn plant_tx(&self) -> Vec<usize> {
         self.tx_of(Sender::Plant)

@@ -971,6 +971,7 @@ fn dbc_link_warnings(
     roles: &crate::node::Resolved,
 ) -> Vec<String> {
     let mut w = roles.sender_warnings(db);
+    w.extend(roles.e2e_warnings(db));
     let Some(b) = roles.get(crate::node::RoleId::BsgSpeed) else {
         return w;
     };
