@@ -440,7 +440,8 @@ fn dbc_the_bench_would_misread_is_refused_with_the_line() {
             int_defs,
             "BA_ \"GenMsgCycleTime\" BO_ 1 10;\nBA_ \"GenMsgTimeoutTime\" BO_ 1 5;",
         ),
-        "message M: timeout 5 ms is shorter than its cycle 10 ms",
+        // At the timeout's BA_ line (11), not the message's.
+        "test.dbc:11: message M: timeout 5 ms is shorter than its cycle 10 ms",
     );
     let send_type = "BA_DEF_ BO_ \"GenMsgSendType\" ENUM \"Cyclic\",\"Spontaneous\";";
     expect_invalid(

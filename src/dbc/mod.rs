@@ -682,8 +682,15 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
         let timeout_s = cycle_s.map(|c| timeout_attr_s.unwrap_or(DEFAULT_TIMEOUT_CYCLES * c));
         if let (Some(c), Some(t)) = (cycle_s, timeout_s) {
             if t < c {
+                // At the timeout's own BA_ line where it has one (the cycle is fine).
+                let at = lines
+                    .message_attributes
+                    .get(&("GenMsgTimeoutTime".to_string(), raw_id))
+                    .copied()
+                    .filter(|_| timeout_attr_s.is_some())
+                    .unwrap_or(line);
                 return Err(invalid(
-                    line,
+                    at,
                     format!(
                         "message {}: timeout {} ms is shorter than its cycle {} ms (every frame \
                          would be late)",
@@ -1035,29 +1042,55 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
 
 /// An E2E counter: a plain unsigned signal of 1 to 8 bits.
 fn counter_shape(s: &SignalDef) -> Result<(), String> {
-    if !(1..=8).contains(&s.size) || s.kind != ValueKind::Unsigned || s.mux != Mux::Plain {
-        return Err("an E2E counter is a plain unsigned signal of 1 to 8 bits".into());
+    let why = if !(1..=8).contains(&s.size) {
+        format!("{} has {} bits", s.name, s.size)
+    } else if s.kind != ValueKind::Unsigned {
+        format!("{} is {}", s.name, kind_name(s.kind))
+    } else if s.mux != Mux::Plain {
+        format!("{} is multiplexed", s.name)
+    } else {
+        return Ok(());
+    };
+    Err(format!(
+        "an E2E counter is a plain unsigned signal of 1 to 8 bits ({why})"
+    ))
+}
+
+/// A signal's value type, in words.
+fn kind_name(k: ValueKind) -> &'static str {
+    match k {
+        ValueKind::Unsigned => "unsigned",
+        ValueKind::Signed => "signed",
+        ValueKind::Float32 => "a 32-bit float",
+        ValueKind::Float64 => "a 64-bit float",
     }
-    Ok(())
 }
 
 /// An E2E checksum: a plain unsigned byte-aligned signal of `bits` (8, 16 or 32).
 fn checksum_shape(s: &SignalDef, bits: u32) -> Result<(), String> {
-    if s.size != bits
-        || s.kind != ValueKind::Unsigned
-        || s.start_bit % 8 != if s.little_endian { 0 } else { 7 }
-        || s.mux != Mux::Plain
-    {
-        return Err(format!(
-            "an E2E checksum is a plain unsigned byte-aligned {bits}-bit signal{}",
-            if s.size != bits {
-                format!(" ({} has {} bits)", s.name, s.size)
+    let why = if s.size != bits {
+        format!("{} has {} bits", s.name, s.size)
+    } else if s.kind != ValueKind::Unsigned {
+        format!("{} is {}", s.name, kind_name(s.kind))
+    } else if s.start_bit % 8 != if s.little_endian { 0 } else { 7 } {
+        format!(
+            "{} starts at bit {}, not on a byte boundary ({})",
+            s.name,
+            s.start_bit,
+            if s.little_endian {
+                "Intel: bit 8k"
             } else {
-                String::new()
+                "Motorola: bit 8k+7"
             }
-        ));
-    }
-    Ok(())
+        )
+    } else if s.mux != Mux::Plain {
+        format!("{} is multiplexed", s.name)
+    } else {
+        return Ok(());
+    };
+    Err(format!(
+        "an E2E checksum is a plain unsigned byte-aligned {bits}-bit signal ({why})"
+    ))
 }
 
 /// `[bus.secoc.<Message>]`: authenticate a message (src/dbc/secoc.rs).
