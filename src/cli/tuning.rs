@@ -50,9 +50,9 @@ pub fn run(a: TuningArgs) -> anyhow::Result<()> {
     for t in &v {
         if t.discrete_stable && t.stability_margin < params.ecu.min_stability_margin - 1e-9 {
             crate::errln!(
-                "bsg-hil: warning: the {} tuning's stability margin at the loop is {:.4}, below ecu.min_stability_margin = {}: arming refuses it on a bench",
+                "bsg-hil: warning: the {} tuning's stability margin at the loop is {}, below ecu.min_stability_margin = {}: arming refuses it on a bench",
                 t.kind.as_str(),
-                t.stability_margin,
+                bsg_hil::sim::fmt_below(t.stability_margin, params.ecu.min_stability_margin),
                 params.ecu.min_stability_margin
             );
         }

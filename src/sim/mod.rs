@@ -423,6 +423,15 @@ impl runner::Sink<TraceRecord> for SplitTrace {
     }
 }
 
+/// A figure below a limit, with the decimals it takes to read as below it (0.00997 against
+/// 0.01 is 0.00997, not 0.0100): at least 4.
+pub fn fmt_below(x: f64, limit: f64) -> String {
+    (4..=12)
+        .map(|d| format!("{x:.d$}"))
+        .find(|t| t.parse::<f64>().is_ok_and(|y| y < limit))
+        .unwrap_or_else(|| format!("{x}"))
+}
+
 /// Writes a vector's reserved capacity once, so its pages are mapped before the loop: reserved
 /// memory is only address space until first written, and the loop would otherwise take a page
 /// fault every 4 KiB of trace (what `mlockall` spares a real-time process).
@@ -877,9 +886,9 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
     // its grid with it): arming would refuse it on a bench (`tuning-stable`).
     if tuning.discrete_stable && tuning.stability_margin < s.ecu.min_stability_margin - 1e-9 {
         warnings.push(format!(
-            "{} tuning's stability margin at the loop is {:.4}, below ecu.min_stability_margin = {} (gain factor {:.3}{}): arming refuses it on a bench",
+            "{} tuning's stability margin at the loop is {}, below ecu.min_stability_margin = {} (gain factor {:.3}{}): arming refuses it on a bench",
             tuning.kind.as_str(),
-            tuning.stability_margin,
+            fmt_below(tuning.stability_margin, s.ecu.min_stability_margin),
             s.ecu.min_stability_margin,
             tuning.gain_factor,
             if tuning.notch_rad_s.is_some() {
@@ -1000,4 +1009,14 @@ fn dbc_link_warnings(
         ));
     }
     w
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_figure_below_its_limit_reads_below_it() {
+        assert_eq!(super::fmt_below(0.00997, 0.01), "0.00997");
+        assert_eq!(super::fmt_below(0.0093, 0.01), "0.0093");
+        assert_eq!(super::fmt_below(0.00999999, 0.01), "0.00999999");
+    }
 }
