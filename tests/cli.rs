@@ -267,8 +267,8 @@ fn dbc_check_decode_encode_as_a_user_meets_them() {
     assert!(dec.status.success(), "{err}");
     assert_eq!(String::from_utf8_lossy(&dec.stdout).lines().count(), 1);
     assert!(
-        err.contains("input line 1 skipped")
-            && err.contains("1 frames decoded, 2 input lines skipped"),
+        err.contains("argument 1 (`not-a-frame`) skipped")
+            && err.contains("1 frames decoded, 2 arguments skipped"),
         "{err}"
     );
     fails_with_2(
@@ -281,7 +281,7 @@ fn dbc_check_decode_encode_as_a_user_meets_them() {
             "100#00000000",
             "not-a-frame",
         ],
-        &["input line 2", "not a CAN frame"],
+        &["argument 2", "not a CAN frame"],
     );
     // Unknown IDs and wrong DLCs are reported per frame, not fatal.
     let dec = bin()

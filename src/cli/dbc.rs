@@ -338,6 +338,12 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
     let db = db.clone();
     let mut out = std::io::stdout().lock();
     let (mut bad, mut decoded) = (0usize, 0usize);
+    // Where a bad frame came from: a line of stdin, or an argument.
+    let place = if frames.is_empty() {
+        "input line"
+    } else {
+        "argument"
+    };
     let mut emit = |line: &str, n: usize| -> anyhow::Result<()> {
         match candump::parse_line(line) {
             Ok(Some(l)) => {
@@ -345,11 +351,11 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
                 decoded += 1;
             }
             Ok(None) => {}
-            Err(e) if strict => return Err(UsageError(format!("input line {n}: {e}")).into()),
+            Err(e) if strict => return Err(UsageError(format!("{place} {n}: {e}")).into()),
             Err(e) => {
                 bad += 1;
                 if bad <= BAD_LINES_SHOWN {
-                    crate::errln!("dbc decode: input line {n} skipped: {e}");
+                    crate::errln!("dbc decode: {place} {n} (`{line}`) skipped: {e}");
                 }
             }
         }
@@ -368,7 +374,7 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
     }
     if bad > 0 {
         crate::errln!(
-            "dbc decode: {decoded} frames decoded, {bad} input lines skipped (not frames; \
+            "dbc decode: {decoded} frames decoded, {bad} {place}s skipped (not frames; \
              --strict stops at the first)"
         );
     }
