@@ -350,6 +350,10 @@ pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
     for w in l.s.envelope_warnings() {
         tracing::warn!("{w}");
     }
+    // The interface must open before the operator is asked to arm (and told "armed"): opened
+    // once to find out, and again after (a socket held open while the operator types would
+    // queue frames that are stale when the loop starts).
+    drop(open_bus(&l.spec)?);
     let mode = arming_mode(&a, &l.spec, &l.s)?;
     let args = a.args;
     let kind = a.tuning.unwrap_or(l.s.ecu.tuning);
