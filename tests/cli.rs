@@ -1331,3 +1331,23 @@ fn a_closed_stdout_and_stderr_is_exit_1_not_a_panic() {
         }
     }
 }
+
+/// An interface that does not open fails the ECU before the operator is asked to arm it, and
+/// before "armed by the operator" is logged (it was logged first, then the open failed).
+#[test]
+fn an_interface_that_does_not_open_fails_before_arming() {
+    let iface = "nosuchcan7";
+    if Path::new("/sys/class/net").join(iface).exists() {
+        eprintln!("skipped: {iface} exists here");
+        return;
+    }
+    let out = bin()
+        .args(["ecu", "--config", "config/vendor-inverter.toml", "--iface", iface])
+        .args(["--arm", "--confirm", iface, "--duration-s", "1"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains(&format!("cannot open CAN interface {iface}")), "{err}");
+    assert!(!err.contains("armed by the operator"), "{err}");
+}
