@@ -1342,12 +1342,21 @@ fn an_interface_that_does_not_open_fails_before_arming() {
         return;
     }
     let out = bin()
-        .args(["ecu", "--config", "config/vendor-inverter.toml", "--iface", iface])
+        .args([
+            "ecu",
+            "--config",
+            "config/vendor-inverter.toml",
+            "--iface",
+            iface,
+        ])
         .args(["--arm", "--confirm", iface, "--duration-s", "1"])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
-    assert!(err.contains(&format!("cannot open CAN interface {iface}")), "{err}");
+    assert!(
+        err.contains(&format!("cannot open CAN interface {iface}")),
+        "{err}"
+    );
     assert!(!err.contains("armed by the operator"), "{err}");
 }

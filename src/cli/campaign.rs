@@ -133,16 +133,20 @@ pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
         r.rejections - r.explained,
         r.disagreements.len()
     )?;
+    // Scenarios with the kind; its faults (a scenario may draw several); their events; faults
+    // detected, undetected for an accepted reason (below), and never acted.
     out!(
-        "{:<16} {:>9} {:>8} {:>9} {:>11}",
+        "{:<16} {:>9} {:>7} {:>8} {:>9} {:>11} {:>12}",
         "kind",
         "scenarios",
+        "faults",
         "events",
         "detected",
-        "undetected"
+        "undetected",
+        "never acted"
     )?;
-    for (k, [n, ev, det, und]) in &r.by_kind {
-        out!("{k:<16} {n:>9} {ev:>8} {det:>9} {und:>11}")?;
+    for (k, [n, ev, det, und, faults, inert]) in &r.by_kind {
+        out!("{k:<16} {n:>9} {faults:>7} {ev:>8} {det:>9} {und:>11} {inert:>12}")?;
     }
     for (why, n) in &r.undetected_reasons {
         out!("  undetected as expected, {n}x: {why}")?;

@@ -418,8 +418,9 @@ pub struct CampaignReport {
     /// Of those, explained by a fault.
     pub explained: u64,
     /// Per kind: scenarios with it, its events, faults detected, faults undetected for an
-    /// accepted reason.
-    pub by_kind: std::collections::BTreeMap<String, [u64; 4]>,
+    /// accepted reason, faults of the kind, faults that never acted (no event: a random draw
+    /// that met no frame, which a campaign accepts and `sim` refuses in a file).
+    pub by_kind: std::collections::BTreeMap<String, [u64; 6]>,
     /// Why undetected faults were accepted, with counts.
     pub undetected_reasons: std::collections::BTreeMap<String, u64>,
     /// Wall time, s.
@@ -499,6 +500,8 @@ pub fn campaign(
                         e[1] += f.events;
                         e[2] += u64::from(f.detected > 0);
                         e[3] += u64::from(f.undetected_because.is_some());
+                        e[4] += 1;
+                        e[5] += u64::from(f.events == 0);
                         if let Some(w) = f.undetected_because {
                             *r.undetected_reasons.entry(w.to_string()).or_default() += 1;
                         }
