@@ -364,12 +364,13 @@ fn integer(
 }
 
 fn range(lo: f64, hi: f64, lo_open: bool) -> String {
+    // No upper bound: ∞ itself is no value (refused as not finite), so the interval is open.
     let hi = if hi.is_infinite() {
-        "inf".to_string()
+        "inf)".to_string()
     } else {
-        hi.to_string()
+        format!("{hi}]")
     };
-    format!("{}{lo}, {hi}]", if lo_open { "(" } else { "[" })
+    format!("{}{lo}, {hi}", if lo_open { "(" } else { "[" })
 }
 
 fn string<'t>(cx: &Ctx, t: &'t toml::Table, key: &str) -> Result<Option<&'t str>, ScenarioError> {

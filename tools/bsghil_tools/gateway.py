@@ -79,7 +79,8 @@ def _num(lo=None, hi=None, lo_open=False, integer=False):
         if lo is not None and (v <= lo if lo_open else v < lo):
             return False
         return hi is None or v <= hi
-    rng = ("(" if lo_open else "[") + f"{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+    # No upper bound: inf itself is no value (refused as not finite), so the interval is open.
+    rng = ("(" if lo_open else "[") + f"{lo if lo is not None else '-inf'}, " + (f"{hi}]" if hi is not None else "inf)")
     return check, ("an integer" if integer else "a number") + f" in {rng}"
 
 
