@@ -682,7 +682,40 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "give a `map`",
         ],
     );
-    // `side` on a torque would divide it by the belt ratio; `scale` on a code would be ignored.
+    // Without a map, scale and offset convert the bench's codes: checked as converted (4..8
+    // has no 5 in MCU_OpState's table), and a conversion the table holds is accepted.
+    fails_with_2(
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.inverter_state={ signal = \"MCU_Status1.MCU_OpState\", offset = 4 }",
+        ],
+        &[
+            "inverter_state",
+            "code 1 for `disabled` would be used (as 5, by the role's scale and offset)",
+        ],
+    );
+    // On a signal without a value table, an offset on the state codes converts them (the run
+    // starts the engine as ever; such a role was refused for a while as "scale ignored").
+    let ok = bin()
+        .args(["sim", "config/engine-start.toml", "--out"])
+        .arg(tmpdir("state-offset"))
+        .args(["--set", "bus.roles.inverter_faults=\"absent\"", "--set"])
+        .arg("bus.roles.inverter_state={ signal = \"INV_Status.FaultBits\", offset = 1 }")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&ok.stdout);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(
+        text.contains("t_750rpm 0.1") && text.contains("idle held: true"),
+        "{text}"
+    );
+    // `side` on a torque would divide it by the belt ratio; `scale` beside a map would be ignored.
     fails_with_2(
         &[
             "sim",
@@ -690,7 +723,17 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "--set",
             "bus.roles.torque_request={ signal = \"MCU_Command.MCU_TrqCmd\", scale = -1.0, side = \"crank\" }",
         ],
-        &["torque_request", "`side = \"crank\"` is for speeds"],
+        &["torque_request", "`side = \"crank\"` is for the BSG's speeds"],
+    );
+    // The crank speed is the crank's already.
+    fails_with_2(
+        &[
+            "sim",
+            cfg,
+            "--set",
+            "bus.roles.crank_speed={ signal = \"ENG_Status.CrankSpeed\", side = \"crank\" }",
+        ],
+        &["crank_speed", "`side = \"crank\"` is for the BSG's speeds"],
     );
     fails_with_2(
         &[
@@ -699,12 +742,12 @@ fn vendor_mappings_that_cannot_work_are_refused() {
             "--set",
             "bus.roles.inverter_mode={ signal = \"MCU_Command.MCU_ModeReq\", scale = 2.0, map = { off = 0, standby = 2, torque = 5, fault-reset = 7 } }",
         ],
-        &["inverter_mode", "`scale` and `offset` do not apply"],
+        &["inverter_mode", "with a `map`, `scale` and `offset` do not apply"],
     );
     // A speed limit the signal cannot carry (0..30000 rpm) would be clamped on every frame.
     fails_with_2(
         &["sim", cfg, "--set", "envelope.max_bsg_speed_rpm=40000"],
-        &["speed_limit", "cannot carry [0, 40000] rpm"],
+        &["speed_limit", "cannot carry [40000, 40000] rpm"],
     );
     // Arming that could never succeed: 20 cycles of 10 ms do not fit in 0.1 s.
     fails_with_2(
@@ -882,6 +925,7 @@ fn a_fault_scenario_that_never_acts_fails_the_run() {
             "[[fault]]\nkind = \"drop\"\nmessage = \"INV_Status\"\nat_s = 5\n",
             "fault 0 (drop): key 'at_s': 5 s is at or after the end of the run (scenario.duration_s = 0.8 s)",
         ),
+
     ] {
         let f = d.join("never.toml");
         std::fs::write(&f, text).unwrap();

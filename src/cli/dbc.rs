@@ -355,7 +355,13 @@ pub fn decode(db: &Database, frames: &[String], strict: bool) -> anyhow::Result<
             Err(e) => {
                 bad += 1;
                 if bad <= BAD_LINES_SHOWN {
-                    crate::errln!("dbc decode: {place} {n} (`{line}`) skipped: {e}");
+                    // An argument is shown (it is short and typed); a line of a stream is not
+                    // (it may be binary or very long): its number finds it.
+                    if frames.is_empty() {
+                        crate::errln!("dbc decode: {place} {n} skipped: {e}");
+                    } else {
+                        crate::errln!("dbc decode: {place} {n} (`{line}`) skipped: {e}");
+                    }
                 }
             }
         }
@@ -561,9 +567,6 @@ pub fn encode(
     }
     let mut data = [0u8; 64];
     codec::encode(m, &vals, &mut data).map_err(|e| UsageError(describe(m, e)))?;
-    for n in notes {
-        crate::errln!("{n}");
-    }
     if !raw && m.e2e.scheme != e2e::Scheme::None {
         let counter = m.counter.map_or(0, |i| vals[i] as u8);
         let modulus = e2e::counter_modulus(m);
@@ -579,6 +582,10 @@ pub fn encode(
             .into());
         }
         e2e::protect(m, &mut data, counter);
+    }
+    // Told once nothing more can refuse the frame (a value the range refuses is not "sent as").
+    for n in notes {
+        crate::errln!("{n}");
     }
     let f = Frame::new(m.id, m.extended, &data[..m.size]);
     out!("{}", candump::format_frame(&f))?;

@@ -333,9 +333,11 @@ pub fn account(
                     let bad = !matches!(verdict, Verdict::Accepted);
                     // Whether the message was fresh at the receiver before this frame: an
                     // accepted frame within its timeout (as the monitor's poll judges it).
-                    let fresh = mi.is_some_and(|m| {
-                        let to = db.messages[m].timeout_s;
-                        matches!((last_ok[m], to), (Some(g), Some(to)) if t_s - g < to - 1e-9)
+                    // (A message without a timeout never loses its sync.)
+                    let fresh = mi.is_some_and(|m| match db.messages[m].timeout_s {
+                        None => true,
+                        Some(to) => last_ok[m]
+                            .is_some_and(|g| t_s - g < to - crate::dbc::monitor::TIME_EPS_S),
                     });
                     if let (Some(m), false) = (mi, bad) {
                         last_ok[m] = Some(t_s);

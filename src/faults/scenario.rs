@@ -531,6 +531,8 @@ impl FaultScenario {
                     ),
                 ));
             }
+            // (A replay whose resend falls after the end is left to the account's `inert`: the
+            // campaign draws such replays, and its saved scenarios must run under `sim`.)
             let Some(mi) = f.message else { continue };
             let name = &db.messages[mi].name;
             let by_a = a_sends.contains(&mi);

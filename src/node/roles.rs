@@ -121,7 +121,7 @@ pub enum Span {
     BsgSpeed,
     /// 0..7000 rpm.
     CrankSpeed,
-    /// 0 up to the speed limit the ECU sends.
+    /// The speed limit the ECU sends (one value).
     SpeedLimit,
 }
 
@@ -878,17 +878,19 @@ impl Resolved {
             }
             // `side` refers a speed to the crank; on anything else it would scale a torque or a
             // code by the belt ratio without a word.
-            if b.side == Side::Crank && spec.unit != "rpm" {
+            // (The crank speed is the crank's already: the ratio would be applied twice.)
+            if b.side == Side::Crank && !matches!(spec.id, RoleId::BsgSpeed | RoleId::SpeedLimit) {
                 return Err(err(
                     dotted,
-                    "`side = \"crank\"` is for speeds (bsg_speed, crank_speed, speed_limit): this role is no speed".into(),
+                    "`side = \"crank\"` is for the BSG's speeds referred to the crank (bsg_speed, speed_limit): this role is none".into(),
                 ));
             }
-            // A code role is converted by its `map`; a scale or offset would be ignored.
-            if spec.codes != Codes::None && (b.scale != 1.0 || b.offset != 0.0) {
+            // With a `map` a code role is converted by it alone; a scale or offset would be
+            // ignored (without one they convert the bench's codes).
+            if b.map.is_some() && (b.scale != 1.0 || b.offset != 0.0) {
                 return Err(err(
                     dotted,
-                    "this role carries codes: `scale` and `offset` do not apply (give the vendor's codes with `map`)".into(),
+                    "with a `map`, `scale` and `offset` do not apply (the map gives the vendor's codes)".into(),
                 ));
             }
             // Speeds referred to the crank: the bench's rpm at the BSG are ratio × the DBC's.
@@ -984,14 +986,22 @@ impl Resolved {
                 // one the signal's value table names, or the inverter gets (or the ECU expects)
                 // a code its DBC does not have.
                 for &(n, c) in spec.codes.names() {
-                    let raw = ((f64::from(c) - sd.offset) / sd.factor).round();
+                    let dbc = f64::from(c) * scale + offset;
+                    code_fits(sd, dbc).map_err(|why| {
+                        err(
+                            dotted,
+                            format!("no `map`: the bench's own code {c} for `{n}` would be sent as {dbc}, which {why}; give a `map` with the vendor's codes"),
+                        )
+                    })?;
+                    let raw = ((dbc - sd.offset) / sd.factor).round();
                     if !sd.values.iter().any(|(r, _)| *r as f64 == raw) {
                         let table: Vec<String> =
                             sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
                         return Err(err(
                             dotted,
                             format!(
-                                "no `map`: the bench's own code {c} for `{n}` would be used, and {}'s value table has no {c} (VAL_: {}); give a `map` with the vendor's codes",
+                                "no `map`: the bench's own code {c} for `{n}` would be used{}, and {}'s value table has no {dbc} (VAL_: {}); give a `map` with the vendor's codes",
+                                if dbc == f64::from(c) { String::new() } else { format!(" (as {dbc}, by the role's scale and offset)") },
                                 sd.name,
                                 table.join(", ")
                             ),
@@ -1014,7 +1024,8 @@ impl Resolved {
                 Span::TorquePositive => Some((0.0, ctx.max_torque_nm)),
                 Span::BsgSpeed => Some((-7000.0 * ctx.ratio, 7000.0 * ctx.ratio)),
                 Span::CrankSpeed => Some((0.0, 7000.0)),
-                Span::SpeedLimit => Some((0.0, ctx.speed_limit_rpm)),
+                // The ECU sends one value, the limit.
+                Span::SpeedLimit => Some((ctx.speed_limit_rpm, ctx.speed_limit_rpm)),
             };
             if let Some((lo, hi)) = span {
                 let (a, c) = (bd.to_dbc(lo), bd.to_dbc(hi));
@@ -1095,8 +1106,7 @@ impl Resolved {
     }
 
     /// Where the DBC's senders (`BO_ ... : size SENDER`) contradict the roles: a node named as
-    /// the sender both of a message the ECU sends and of one the plant (the inverter, engine or
-    /// car) sends. One of the roles is then likely bound to a message of the wrong direction, or
+    /// the sender both of a message the ECU sends and of one of the inverter's. One of the roles is then likely bound to a message of the wrong direction, or
     /// the DBC's sender is wrong. A warning, not an error: many DBCs leave the sender as
     /// `Vector__XXX` (not compared) or name one gateway for everything.
     pub fn sender_warnings(&self, db: &Database) -> Vec<String> {
@@ -1106,15 +1116,31 @@ impl Resolved {
                 .as_deref()
                 .filter(|t| !t.is_empty() && !t.eq_ignore_ascii_case("Vector__XXX"))
         };
-        let (ecu, plant) = (self.ecu_tx(), self.plant_tx());
+        // The inverter's own messages (an engine ECU that is also the hybrid controller sends
+        // the BSG's request and the engine's status alike: no contradiction there).
+        let ecu = self.ecu_tx();
+        let mut plant: Vec<usize> = [
+            RoleId::BsgSpeed,
+            RoleId::BsgTorque,
+            RoleId::InverterState,
+            RoleId::InverterFaults,
+            RoleId::TorqueAvailable,
+            RoleId::DcVoltage,
+            RoleId::DcCurrent,
+        ]
+        .iter()
+        .filter_map(|&r| self.get(r).map(|b| b.at.msg))
+        .collect();
+        plant.sort_unstable();
+        plant.dedup();
         let mut w = Vec::new();
         for &e in &ecu {
             let Some(node) = sender_of(e) else { continue };
             if let Some(&p) = plant.iter().find(|&&p| sender_of(p) == Some(node)) {
                 w.push(format!(
-                    "the DBC names {node} as the sender of {} (the ECU sends it) and of {} (the plant \
-                     sends it): a role may be bound to a message of the other direction, or the \
-                     DBC's sender is wrong",
+                    "the DBC names {node} as the sender of {} (the ECU sends it) and of {} (the \
+                     inverter sends it): a role may be bound to a message of the other direction, \
+                     or the DBC's sender is wrong",
                     db.messages[e].name, db.messages[p].name
                 ));
             }
@@ -1139,7 +1165,11 @@ impl Resolved {
                 continue;
             }
             seen.push(b.at.msg);
-            if m.counter.is_none() && m.e2e.scheme == crate::dbc::e2e::Scheme::None {
+            // An authenticated message's MAC and freshness catch both.
+            if m.counter.is_none()
+                && m.e2e.scheme == crate::dbc::e2e::Scheme::None
+                && m.secoc.is_none()
+            {
                 w.push(format!(
                     "{} carries {what} with no E2E counter or checksum (give its scheme in \
                      [bus.e2e.{}]): a frozen or corrupt frame is caught only by its timeout and \
