@@ -1106,9 +1106,10 @@ impl Resolved {
     }
 
     /// Where the DBC's senders (`BO_ ... : size SENDER`) contradict the roles: a node named as
-    /// the sender both of a message the ECU sends and of one of the inverter's. One of the roles is then likely bound to a message of the wrong direction, or
-    /// the DBC's sender is wrong. A warning, not an error: many DBCs leave the sender as
-    /// `Vector__XXX` (not compared) or name one gateway for everything.
+    /// the sender both of a message the ECU sends and of one of the inverter's. One of the
+    /// roles is then likely bound to a message of the wrong direction, or the DBC's sender is
+    /// wrong. A warning, not an error: many DBCs leave the sender as `Vector__XXX` (not
+    /// compared) or name one gateway for everything.
     pub fn sender_warnings(&self, db: &Database) -> Vec<String> {
         let sender_of = |mi: usize| {
             db.messages[mi]
