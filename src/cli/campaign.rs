@@ -171,15 +171,8 @@ pub fn load_faults(
 ) -> anyhow::Result<(bsg_hil::dbc::Database, FaultScenario)> {
     let db = s.load_dbc()?;
     let sc = FaultScenario::load(file, &db).map_err(|e| UsageError(e.to_string()))?;
-    // Offline the ECU (side A) sends its roles' messages and the plant (side B) its own.
-    let roles = s.resolve_roles(&db)?;
-    sc.check_run(
-        &db,
-        s.scenario.duration_s,
-        &roles.ecu_tx(),
-        &roles.plant_tx(),
-    )
-    .map_err(|e| UsageError(e.to_string()))?;
+    sc.check_run(&db, s.scenario.duration_s, &s.resolve_roles(&db)?)
+        .map_err(|e| UsageError(e.to_string()))?;
     Ok((db, sc))
 }
 

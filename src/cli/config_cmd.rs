@@ -44,11 +44,7 @@ pub fn run(a: ConfigArgs) -> anyhow::Result<()> {
     if s.bus.link == bsg_hil::config::LinkKind::Dbc {
         let db = s.load_dbc()?;
         let roles = s.resolve_roles(&db)?;
-        for w in roles
-            .sender_warnings(&db)
-            .into_iter()
-            .chain(roles.e2e_warnings(&db))
-        {
+        for w in roles.warnings(&db) {
             crate::errln!("warning: {w}");
         }
     }

@@ -97,11 +97,7 @@ fn load(args: &ProcArgs) -> anyhow::Result<Loaded> {
     let s = Scenario::load(&args.config, &args.set)?;
     let db = s.load_dbc()?;
     let roles = s.resolve_roles(&db)?;
-    for w in roles
-        .sender_warnings(&db)
-        .into_iter()
-        .chain(roles.e2e_warnings(&db))
-    {
+    for w in roles.warnings(&db) {
         tracing::warn!("{w}");
     }
     let mut rt = s.rt.clone();

@@ -505,15 +505,15 @@ impl FaultScenario {
     /// Checks the faults against the run they will act in, before it starts: a fault that
     /// starts at or after the run's end, a forwarding fault (or a replay's capture) on a
     /// message its direction never carries, or on one neither node sends, would never act, and
-    /// the run would be void only after it. `a_sends` / `b_sends`: the messages the ECU's side
-    /// (A) and the plant's (B) send.
+    /// the run would be void only after it. Offline the ECU (side A) sends its roles' messages
+    /// and the plant (side B) its own.
     pub fn check_run(
         &self,
         db: &Database,
         duration_s: f64,
-        a_sends: &[usize],
-        b_sends: &[usize],
+        roles: &crate::node::Resolved,
     ) -> Result<(), ScenarioError> {
+        let (a_sends, b_sends) = (roles.ecu_tx(), roles.plant_tx());
         let file = self.file.display().to_string();
         for (i, f) in self.faults.iter().enumerate() {
             let err = |key: &str, message: String| ScenarioError {

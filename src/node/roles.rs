@@ -676,6 +676,12 @@ pub const INVERTER_ROLES: [RoleId; 11] = [
     RoleId::DcCurrent,
 ];
 
+/// A signal's value table as the errors show it: `0 Off, 2 Standby, ...`.
+fn val_table(sd: &crate::dbc::SignalDef) -> String {
+    let t: Vec<String> = sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
+    t.join(", ")
+}
+
 /// Whether a physical code value can travel in a signal exactly: on its raw grid, within its
 /// bits and its DBC range.
 fn code_fits(s: &crate::dbc::SignalDef, v: f64) -> Result<(), String> {
@@ -948,14 +954,12 @@ impl Resolved {
                     // a typo or another DBC's code.
                     let raw = ((dbc - sd.offset) / sd.factor).round();
                     if !sd.values.is_empty() && !sd.values.iter().any(|(r, _)| *r as f64 == raw) {
-                        let table: Vec<String> =
-                            sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
                         return Err(err(
                             dotted,
                             format!(
                                 "map `{k}`: code {dbc} is not in {}'s value table (VAL_: {})",
                                 sd.name,
-                                table.join(", ")
+                                val_table(sd)
                             ),
                         ));
                     }
@@ -995,15 +999,13 @@ impl Resolved {
                     })?;
                     let raw = ((dbc - sd.offset) / sd.factor).round();
                     if !sd.values.iter().any(|(r, _)| *r as f64 == raw) {
-                        let table: Vec<String> =
-                            sd.values.iter().map(|(r, l)| format!("{r} {l}")).collect();
                         return Err(err(
                             dotted,
                             format!(
                                 "no `map`: the bench's own code {c} for `{n}` would be used{}, and {}'s value table has no {dbc} (VAL_: {}); give a `map` with the vendor's codes",
                                 if dbc == f64::from(c) { String::new() } else { format!(" (as {dbc}, by the role's scale and offset)") },
                                 sd.name,
-                                table.join(", ")
+                                val_table(sd)
                             ),
                         ));
                     }
@@ -1120,18 +1122,11 @@ impl Resolved {
         // The inverter's own messages (an engine ECU that is also the hybrid controller sends
         // the BSG's request and the engine's status alike: no contradiction there).
         let ecu = self.ecu_tx();
-        let mut plant: Vec<usize> = [
-            RoleId::BsgSpeed,
-            RoleId::BsgTorque,
-            RoleId::InverterState,
-            RoleId::InverterFaults,
-            RoleId::TorqueAvailable,
-            RoleId::DcVoltage,
-            RoleId::DcCurrent,
-        ]
-        .iter()
-        .filter_map(|&r| self.get(r).map(|b| b.at.msg))
-        .collect();
+        let mut plant: Vec<usize> = INVERTER_ROLES
+            .iter()
+            .filter(|r| r.spec().sender == Sender::Plant)
+            .filter_map(|&r| self.get(r).map(|b| b.at.msg))
+            .collect();
         plant.sort_unstable();
         plant.dedup();
         let mut w = Vec::new();
@@ -1146,6 +1141,14 @@ impl Resolved {
                 ));
             }
         }
+        w
+    }
+
+    /// Every warning the roles give against the DBC ([`Self::sender_warnings`],
+    /// [`Self::e2e_warnings`]): what `sim`, `config` and the processes tell.
+    pub fn warnings(&self, db: &Database) -> Vec<String> {
+        let mut w = self.sender_warnings(db);
+        w.extend(self.e2e_warnings(db));
         w
     }
 

@@ -979,8 +979,7 @@ fn dbc_link_warnings(
     db: &crate::dbc::Database,
     roles: &crate::node::Resolved,
 ) -> Vec<String> {
-    let mut w = roles.sender_warnings(db);
-    w.extend(roles.e2e_warnings(db));
+    let mut w = roles.warnings(db);
     let Some(b) = roles.get(crate::node::RoleId::BsgSpeed) else {
         return w;
     };

@@ -171,13 +171,8 @@ fn prepare(spec: &SweepSpec) -> Result<Vec<Prepared>, Vec<SweepError>> {
                     let roles = scenario
                         .resolve_roles(&db)
                         .map_err(|e| fault_err(e.to_string()))?;
-                    sc.check_run(
-                        &db,
-                        scenario.scenario.duration_s,
-                        &roles.ecu_tx(),
-                        &roles.plant_tx(),
-                    )
-                    .map_err(|e| fault_err(e.to_string()))?;
+                    sc.check_run(&db, scenario.scenario.duration_s, &roles)
+                        .map_err(|e| fault_err(e.to_string()))?;
                     Some((db, sc))
                 }
             };
