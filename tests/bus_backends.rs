@@ -12,12 +12,18 @@ type Pair = (Box<dyn Bus>, Box<dyn Bus>);
 
 /// Two endpoints of one bus, or why there are none here.
 fn endpoints(name: &str) -> Result<Pair, String> {
+    endpoints_fd(name).map(|(p, _)| p)
+}
+
+/// [`endpoints`], and whether the bus carries CAN FD frames (a SocketCAN interface only with
+/// its MTU 72: `tools/vcan-vm`'s vcans have it).
+fn endpoints_fd(name: &str) -> Result<(Pair, bool), String> {
     match name {
         "inproc" => {
             let mut h = inproc::hub(2, 256, None);
             let b = h.pop().unwrap();
             let a = h.pop().unwrap();
-            Ok((Box::new(a), Box::new(b)))
+            Ok(((Box::new(a), Box::new(b)), true))
         }
         "udp" => {
             // A port of its own per test process: parallel runs do not hear each other.
@@ -29,7 +35,7 @@ fn endpoints(name: &str) -> Result<Pair, String> {
             let b = spec
                 .open()
                 .map_err(|e| format!("udp multicast unavailable here: {e}"))?;
-            Ok((a, b))
+            Ok(((a, b), true))
         }
         "socketcan" => {
             let iface = std::env::var("BSG_HIL_VCAN")
@@ -37,13 +43,17 @@ fn endpoints(name: &str) -> Result<Pair, String> {
             let spec = BusSpec::SocketCan(iface.clone());
             let a = spec.open().map_err(|e| format!("{iface}: {e}"))?;
             let b = spec.open().map_err(|e| format!("{iface}: {e}"))?;
-            Ok((a, b))
+            let fd = bsg_hil::bus::socketcan::mtu(&iface)
+                .is_some_and(|m| m >= bsg_hil::bus::socketcan::CANFD_MTU);
+            Ok(((a, b), fd))
         }
         _ => unreachable!(),
     }
 }
 
-fn frames() -> Vec<Frame> {
+/// Classic frames of every length and both ID kinds; with `fd` CAN FD ones too: short ones as
+/// a DBC declares them (`VFrameFormat`), long ones, with and without the bit-rate switch.
+fn frames(fd: bool) -> Vec<Frame> {
     let mut v = vec![
         Frame::new(0x000, false, &[]),
         Frame::new(0x7FF, false, &[0xFF; 8]),
@@ -53,6 +63,16 @@ fn frames() -> Vec<Frame> {
     for n in 0..=8u8 {
         let data: Vec<u8> = (0..n).map(|k| k.wrapping_mul(37) ^ n).collect();
         v.push(Frame::new(0x100 + u32::from(n), false, &data));
+    }
+    if fd {
+        v.extend([
+            Frame::new(0x200, false, &[0xA5; 8]).fd(true),
+            Frame::new(0x201, false, &[]).fd(true).brs(true),
+            Frame::new(0x202, false, &[3; 12]),
+            Frame::new(0x1800_0203, true, &[0x5A; 64]).brs(true),
+        ]);
+        let data: Vec<u8> = (0..48u8).collect();
+        v.push(Frame::new(0x204, false, &data).brs(true));
     }
     v
 }
@@ -71,24 +91,27 @@ fn collect(bus: &mut dyn Bus, n: usize) -> Vec<Frame> {
 }
 
 fn exchange(name: &str) {
-    let (mut a, mut b) = match endpoints(name) {
+    let ((mut a, mut b), fd) = match endpoints_fd(name) {
         Ok(x) => x,
         Err(why) => {
             eprintln!("skipped {name}: {why}");
             return;
         }
     };
+    if !fd {
+        eprintln!("{name}: the interface carries classic CAN only (MTU 16): CAN FD frames skipped");
+    }
     // Drain whatever an earlier run left.
     while b.try_recv().unwrap().is_some() {}
     while a.try_recv().unwrap().is_some() {}
-    let sent = frames();
+    let sent = frames(fd);
     for f in &sent {
         a.send(f).unwrap();
     }
     let got = collect(b.as_mut(), sent.len());
     assert_eq!(
         got, sent,
-        "{name}: every frame, in order, IDs, flags and data intact"
+        "{name}: every frame, in order, IDs, flags (FD, bit-rate switch) and data intact"
     );
     std::thread::sleep(Duration::from_millis(20));
     assert!(
@@ -124,6 +147,33 @@ fn udp_multicast() {
 #[test]
 fn socketcan() {
     exchange("socketcan");
+}
+
+/// A CAN FD frame on a classic controller (`BSG_HIL_CAN`: QEMU's SJA1000 in `tools/vcan-vm`,
+/// MTU 16): refused before the driver sees it, with the reason and the cure; classic frames
+/// still go.
+#[test]
+fn socketcan_refuses_fd_frames_on_a_classic_controller() {
+    let Some(iface) = std::env::var("BSG_HIL_CAN")
+        .ok()
+        .and_then(|v| v.split_whitespace().next().map(str::to_string))
+    else {
+        eprintln!("skipped: BSG_HIL_CAN not set (run in tools/vcan-vm)");
+        return;
+    };
+    let mut bus = bsg_hil::bus::socketcan::SocketCanBus::open(&iface).unwrap();
+    assert!(!bus.fd_capable(), "{iface}: an SJA1000 carries no CAN FD");
+    let e = bus
+        .send(&Frame::new(0x120, false, &[1; 8]).fd(true))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("is CAN FD") && e.contains("classic CAN only") && e.contains("fd on"),
+        "{e}"
+    );
+    let e = bus.send(&Frame::new(0x121, false, &[1; 16])).unwrap_err();
+    assert!(e.to_string().contains("classic CAN only"), "{e}");
+    bus.send(&Frame::new(0x122, false, &[1; 8])).unwrap();
 }
 
 /// A reader that falls behind: the kernel drops what its full receive queue cannot take, and the

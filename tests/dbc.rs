@@ -842,3 +842,64 @@ fn multiplexing_and_value_types_that_cannot_apply_are_refused() {
         "signal M.S: SG_MUL_VAL_ names Nope as its multiplexor",
     );
 }
+
+/// The frame format as Vector's attributes declare it (cantools reads `is_fd` from the same
+/// `VFrameFormat`): an 8-byte FD message is sent as a CAN FD frame, a longer one is FD whatever
+/// it says, `CANFD_BRS` (ENUM index or default) sets the bit-rate switch; the candump line and
+/// back keep both.
+#[test]
+fn the_frame_format_comes_from_vframeformat_and_canfd_brs() {
+    let text = r#"VERSION ""
+NS_ :
+BS_:
+BU_: A B
+BO_ 256 FdShort: 8 A
+ SG_ S : 0|8@1+ (1,0) [0|255] "" B
+BO_ 257 FdLongNoBrs: 12 A
+ SG_ S : 0|8@1+ (1,0) [0|255] "" B
+BO_ 258 Classic: 8 A
+ SG_ S : 0|8@1+ (1,0) [0|255] "" B
+BO_ 2147484160 FdExt: 64 A
+ SG_ S : 0|8@1+ (1,0) [0|255] "" B
+BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","J1939PG","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD","ExtendedCAN_FD";
+BA_DEF_ BO_ "CANFD_BRS" ENUM "0","1";
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_DEF_DEF_ "GenMsgCycleTime" 10;
+BA_DEF_DEF_ "VFrameFormat" "StandardCAN";
+BA_DEF_DEF_ "CANFD_BRS" "1";
+BA_ "VFrameFormat" BO_ 256 14;
+BA_ "CANFD_BRS" BO_ 257 0;
+BA_ "VFrameFormat" BO_ 2147484160 15;
+"#;
+    let db = load_text(text.as_bytes()).unwrap();
+    let format = |name: &str| {
+        let m = &db.messages[db.by_name(name).unwrap().0];
+        (m.fd, m.brs)
+    };
+    assert_eq!(format("FdShort"), (true, true));
+    assert_eq!(format("FdLongNoBrs"), (true, false));
+    assert_eq!(format("Classic"), (false, false));
+    assert_eq!(format("FdExt"), (true, true));
+    let names = ["FdShort", "FdLongNoBrs", "Classic", "FdExt"];
+    let mut tx = TxScheduler::new(&db, &names, 0.0).unwrap();
+    let mut f = Frame::new(0, false, &[]);
+    for (name, (fd, brs, line)) in names.iter().zip([
+        (true, true, "100##105"),
+        (true, false, "101##005"),
+        (false, false, "102#05"),
+        (true, true, "00000200##105"),
+    ]) {
+        let mi = db.by_name(name).unwrap().0;
+        let mut values = vec![0.0; db.messages[mi].signals.len()];
+        values[0] = 5.0;
+        tx.build(mi, &values, &mut f).unwrap();
+        assert_eq!((f.fd, f.brs), (fd, brs), "{name}");
+        let text = bsg_hil::dbc::candump::format_frame(&f);
+        assert!(text.starts_with(line), "{name}: {text}");
+        let back = bsg_hil::dbc::candump::parse_compact(&text).unwrap();
+        assert_eq!(back, f, "{name}: the candump line gives the frame back");
+    }
+    // A CANFD_BRS that is neither 0 nor 1 without an ENUM: refused at its line.
+    let bad = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 256 M: 8 A\n SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\nBA_DEF_ BO_ \"CANFD_BRS\" INT 0 9;\nBA_ \"CANFD_BRS\" BO_ 256 3;\n";
+    expect_invalid(bad, "CANFD_BRS must be 0 or 1");
+}

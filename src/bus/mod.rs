@@ -18,13 +18,21 @@ pub mod udp;
 
 use std::time::Duration;
 
-/// A CAN (FD) frame: ID, length and up to 64 data bytes, by value (no allocation).
+/// A CAN (FD) frame: ID, format, length and up to 64 data bytes, by value (no allocation).
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub struct Frame {
     /// Identifier without flags.
     pub id: u32,
     /// 29-bit identifier.
     pub extended: bool,
+    /// Sent as a CAN FD frame. Any frame of more than 8 bytes is one; one of up to 8 bytes is
+    /// one when its message is declared so (`VFrameFormat` `StandardCAN_FD`/`ExtendedCAN_FD`),
+    /// since an FD receiver may take only FD frames for it (AUTOSAR CanIf drops a classic
+    /// frame where it expects an FD PDU).
+    pub fd: bool,
+    /// A CAN FD frame's bit-rate switch (its data phase at the data bit rate); false on a
+    /// classic frame.
+    pub brs: bool,
     /// Data length in bytes.
     pub len: u8,
     /// Payload (bytes past `len` are zero).
@@ -32,7 +40,8 @@ pub struct Frame {
 }
 
 impl Frame {
-    /// A frame from a payload slice (at most 64 bytes are taken).
+    /// A frame from a payload slice (at most 64 bytes are taken): CAN FD if it has more than 8
+    /// bytes, classic otherwise ([`Frame::fd`] to make a short one FD).
     pub fn new(id: u32, extended: bool, payload: &[u8]) -> Frame {
         let n = payload.len().min(64);
         let mut data = [0u8; 64];
@@ -40,9 +49,24 @@ impl Frame {
         Frame {
             id,
             extended,
+            fd: n > 8,
+            brs: false,
             len: n as u8,
             data,
         }
+    }
+
+    /// The same frame as a CAN FD frame (`true`), or as a classic one where its length allows.
+    pub fn fd(mut self, fd: bool) -> Frame {
+        self.fd = fd || self.len > 8;
+        self.brs &= self.fd;
+        self
+    }
+
+    /// The same frame with the bit-rate switch set or cleared (a classic frame has none).
+    pub fn brs(mut self, brs: bool) -> Frame {
+        self.brs = brs && self.fd;
+        self
     }
 
     /// The payload.
@@ -86,6 +110,10 @@ pub trait Bus {
     /// The controller's error reports so far.
     fn status(&self) -> BusStatus {
         BusStatus::default()
+    }
+    /// Whether the bus carries CAN FD frames (a SocketCAN interface only with an MTU of 72).
+    fn carries_fd(&self) -> bool {
+        true
     }
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<(f64, Frame)>, BusError> {
         let until = std::time::Instant::now() + timeout;
@@ -169,6 +197,9 @@ impl<B: Bus + ?Sized> Bus for Box<B> {
     }
     fn status(&self) -> BusStatus {
         (**self).status()
+    }
+    fn carries_fd(&self) -> bool {
+        (**self).carries_fd()
     }
 }
 

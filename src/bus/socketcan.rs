@@ -5,20 +5,29 @@
 //! is fatal here: the node counts them and the process decides when a fault has persisted.
 //! Frames the kernel dropped from this socket's full receive queue (the socket's `sk_drops`,
 //! read with `SO_MEMINFO` with the status) are [`BusStatus::rx_dropped`].
+//!
+//! The socket takes CAN FD frames (`CAN_RAW_FD_FRAMES`) as well as classic ones, so a node can
+//! send an FD message (its [`Frame::fd`], from the DBC) and receive both. An FD frame needs an
+//! interface that carries them (MTU 72: a CAN FD controller with `fd on`, or a vcan with
+//! `mtu 72`); on a classic one its send is refused with an error that says so.
 
 use std::io;
 use std::os::fd::AsRawFd;
 
+use socketcan::id::FdFlags;
 use socketcan::{
-    CanFrame, CanSocket, EmbeddedFrame, ExtendedId, Socket, SocketOptions, StandardId,
+    CanAnyFrame, CanFdFrame, CanFdSocket, CanFrame, EmbeddedFrame, ExtendedId, Id, Socket,
+    SocketOptions, StandardId,
 };
 
 use super::{Bus, BusError, BusStatus, Frame};
 
 /// A raw CAN socket.
 pub struct SocketCanBus {
-    sock: CanSocket,
+    sock: CanFdSocket,
     iface: String,
+    /// The interface's MTU is CAN FD's (72): it carries FD frames.
+    fd_capable: bool,
     recorder: bool,
     status: BusStatus,
 }
@@ -58,7 +67,7 @@ pub fn link_kind(iface: &str) -> Option<String> {
 impl SocketCanBus {
     /// Opens `iface` non-blocking.
     pub fn open(iface: &str) -> Result<Self, BusError> {
-        let sock = CanSocket::open(iface).map_err(|e| classify(iface, e))?;
+        let sock = CanFdSocket::open(iface).map_err(|e| classify(iface, e))?;
         sock.set_nonblocking(true).map_err(|e| classify(iface, e))?;
         // The controller's error frames (bus-off, error passive, no ACK, ...) are counted.
         sock.set_error_filter_accept_all()
@@ -66,6 +75,7 @@ impl SocketCanBus {
         Ok(SocketCanBus {
             sock,
             iface: iface.to_string(),
+            fd_capable: mtu(iface).is_some_and(|m| m >= CANFD_MTU),
             recorder: false,
             status: BusStatus::default(),
         })
@@ -77,9 +87,30 @@ impl SocketCanBus {
     }
 
     /// The socket.
-    pub fn socket(&self) -> &CanSocket {
+    pub fn socket(&self) -> &CanFdSocket {
         &self.sock
     }
+
+    /// Whether the interface carries CAN FD frames (its MTU is 72).
+    pub fn fd_capable(&self) -> bool {
+        self.fd_capable
+    }
+}
+
+/// CAN FD's MTU (`struct canfd_frame`), against classic CAN's 16.
+pub const CANFD_MTU: u32 = 72;
+
+/// The MTU of `iface` from sysfs (None if it cannot be read).
+pub fn mtu(iface: &str) -> Option<u32> {
+    std::fs::read_to_string(
+        std::path::Path::new("/sys/class/net")
+            .join(iface)
+            .join("mtu"),
+    )
+    .ok()?
+    .trim()
+    .parse()
+    .ok()
 }
 
 /// `SO_MEMINFO` (asm-generic/socket.h; not in the libc crate for every target) and the index
@@ -116,36 +147,81 @@ fn classify(iface: &str, e: io::Error) -> BusError {
     }
 }
 
-/// Converts a socketcan frame to ours (error and remote frames give None).
+/// Converts a classic socketcan frame to ours (error and remote frames give None).
 pub fn from_socketcan(f: &CanFrame) -> Option<Frame> {
     match f {
         CanFrame::Data(d) => {
-            let (id, ext) = match d.id() {
-                socketcan::Id::Standard(s) => (u32::from(s.as_raw()), false),
-                socketcan::Id::Extended(e) => (e.as_raw(), true),
-            };
+            let (id, ext) = split_id(d.id());
             Some(Frame::new(id, ext, d.data()))
         }
         _ => None,
     }
 }
 
-/// Converts our frame to a socketcan one (classic CAN: at most 8 bytes).
+/// Converts any socketcan frame to ours: classic or FD (error and remote frames give None).
+pub fn from_any(f: &CanAnyFrame) -> Option<Frame> {
+    match f {
+        CanAnyFrame::Normal(d) => {
+            let (id, ext) = split_id(d.id());
+            Some(Frame::new(id, ext, d.data()))
+        }
+        CanAnyFrame::Fd(d) => {
+            let (id, ext) = split_id(d.id());
+            Some(Frame::new(id, ext, d.data()).fd(true).brs(d.is_brs()))
+        }
+        _ => None,
+    }
+}
+
+fn split_id(id: Id) -> (u32, bool) {
+    match id {
+        Id::Standard(s) => (u32::from(s.as_raw()), false),
+        Id::Extended(e) => (e.as_raw(), true),
+    }
+}
+
+fn our_id(f: &Frame) -> Option<Id> {
+    if f.extended {
+        ExtendedId::new(f.id).map(Id::Extended)
+    } else {
+        StandardId::new(u16::try_from(f.id).ok()?).map(Id::Standard)
+    }
+}
+
+/// Converts our frame to a classic socketcan one (None: it is CAN FD, or does not fit).
 pub fn to_socketcan(f: &Frame) -> Option<CanFrame> {
-    if f.len > 8 {
+    if f.fd || f.len > 8 {
         return None;
     }
-    if f.extended {
-        CanFrame::new(ExtendedId::new(f.id)?, f.payload())
-    } else {
-        CanFrame::new(StandardId::new(u16::try_from(f.id).ok()?)?, f.payload())
+    CanFrame::new(our_id(f)?, f.payload())
+}
+
+/// Converts our frame to what the socket sends: classic, or CAN FD (its length padded to the
+/// next FD length by the kernel's rules, as a controller pads it).
+pub fn to_any(f: &Frame) -> Option<CanAnyFrame> {
+    if !f.fd && f.len <= 8 {
+        return to_socketcan(f).map(CanAnyFrame::from);
     }
+    let flags = if f.brs {
+        FdFlags::BRS
+    } else {
+        FdFlags::empty()
+    };
+    CanFdFrame::with_flags(our_id(f)?, f.payload(), flags).map(CanAnyFrame::Fd)
 }
 
 impl Bus for SocketCanBus {
     fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
-        let f = to_socketcan(frame)
-            .ok_or_else(|| BusError::Io(format!("frame {frame:?} does not fit classic CAN")))?;
+        if frame.fd && !self.fd_capable {
+            return Err(BusError::Io(format!(
+                "{}: frame {:#x} is CAN FD and this interface carries classic CAN only (MTU \
+                 16): a CAN FD controller needs `ip link set {} type can bitrate B dbitrate D fd \
+                 on`, a vcan `ip link set {} mtu 72`",
+                self.iface, frame.id, self.iface, self.iface
+            )));
+        }
+        let f = to_any(frame)
+            .ok_or_else(|| BusError::Io(format!("frame {frame:?} is no valid CAN frame")))?;
         self.sock
             .write_frame(&f)
             .map_err(|e| classify(&self.iface, e))
@@ -154,11 +230,11 @@ impl Bus for SocketCanBus {
     fn try_recv(&mut self) -> Result<Option<Frame>, BusError> {
         loop {
             match self.sock.read_frame() {
-                Ok(CanFrame::Error(e)) => {
+                Ok(CanAnyFrame::Error(e)) => {
                     self.status.count(e.error_bits(), e.data());
                     continue;
                 }
-                Ok(f) => match from_socketcan(&f) {
+                Ok(f) => match from_any(&f) {
                     Some(fr) => return Ok(Some(fr)),
                     None => continue, // remote frames: skip
                 },
@@ -167,6 +243,10 @@ impl Bus for SocketCanBus {
                 Err(e) => return Err(classify(&self.iface, e)),
             }
         }
+    }
+
+    fn carries_fd(&self) -> bool {
+        self.fd_capable
     }
 
     /// The error frames counted so far and the kernel's drops from the receive queue now (one
@@ -195,9 +275,9 @@ impl Bus for SocketCanBus {
             .map_err(e)?;
         loop {
             match self.sock.read_frame_with_timestamp() {
-                Ok((CanFrame::Error(e), _)) => self.status.count(e.error_bits(), e.data()),
+                Ok((CanAnyFrame::Error(e), _)) => self.status.count(e.error_bits(), e.data()),
                 Ok((f, ts)) => {
-                    if let Some(fr) = from_socketcan(&f) {
+                    if let Some(fr) = from_any(&f) {
                         let t = ts
                             .duration_since(std::time::UNIX_EPOCH)
                             .map_or(0.0, |d| d.as_secs_f64());

@@ -194,7 +194,7 @@ pub fn pack(f: &Frame, timestamp_s: f64, out: &mut [u8]) -> Option<usize> {
     use rmp::encode::*;
     let total = out.len();
     let mut w: &mut [u8] = out;
-    let fd = f.len > 8;
+    let fd = f.fd || f.len > 8;
     (|| -> Result<(), Box<dyn std::error::Error>> {
         write_map_len(&mut w, 11)?;
         write_str(&mut w, "timestamp")?;
@@ -216,7 +216,7 @@ pub fn pack(f: &Frame, timestamp_s: f64, out: &mut [u8]) -> Option<usize> {
         write_str(&mut w, "is_fd")?;
         write_bool(&mut w, fd)?;
         write_str(&mut w, "bitrate_switch")?;
-        write_bool(&mut w, false)?;
+        write_bool(&mut w, fd && f.brs)?;
         write_str(&mut w, "error_state_indicator")?;
         write_bool(&mut w, false)?;
         Ok(())
@@ -308,6 +308,7 @@ pub fn unpack(mut b: &[u8]) -> Option<Frame> {
         _ => return None,
     };
     let (mut id, mut ext, mut data, mut special) = (None, false, None, false);
+    let (mut fd, mut brs) = (false, false);
     for _ in 0..n {
         let Val::Str(key) = value(&mut b)? else {
             return None;
@@ -317,6 +318,8 @@ pub fn unpack(mut b: &[u8]) -> Option<Frame> {
             (b"arbitration_id", Val::Int(i)) => id = u32::try_from(i).ok(),
             (b"is_extended_id", Val::Bool(x)) => ext = x,
             (b"is_remote_frame" | b"is_error_frame", Val::Bool(x)) => special |= x,
+            (b"is_fd", Val::Bool(x)) => fd = x,
+            (b"bitrate_switch", Val::Bool(x)) => brs = x,
             (b"data", Val::Bin(d)) => data = Some(d),
             (b"data", Val::Nil) => data = Some(&[][..]),
             _ => {}
@@ -324,7 +327,7 @@ pub fn unpack(mut b: &[u8]) -> Option<Frame> {
     }
     let (id, data) = (id?, data?);
     let id_ok = if ext { id <= 0x1FFF_FFFF } else { id <= 0x7FF };
-    (!special && id_ok && data.len() <= 64).then(|| Frame::new(id, ext, data))
+    (!special && id_ok && data.len() <= 64).then(|| Frame::new(id, ext, data).fd(fd).brs(brs))
 }
 
 #[cfg(test)]
@@ -338,6 +341,9 @@ mod tests {
             Frame::new(0x100, false, &[1, 2, 3, 4]),
             Frame::new(0x18FF_50E5, true, &[0xFF; 8]),
             Frame::new(0x7FF, false, &[]),
+            // CAN FD: a short one as declared, a long one with the bit-rate switch.
+            Frame::new(0x101, false, &[9; 8]).fd(true),
+            Frame::new(0x102, false, &[7; 64]).brs(true),
         ] {
             let n = pack(&f, 1.5, &mut out).unwrap();
             assert_eq!(unpack(&out[..n]), Some(f));

@@ -145,10 +145,10 @@ fn summary_json(db: &Database) -> Value {
         .iter()
         .map(|m| {
             json!({
-                "name": m.name, "id": m.id, "extended": m.extended, "dlc": m.size,
+                "name": m.name, "id": m.id, "extended": m.extended, "dlc": m.size, "fd": m.fd, "brs": m.brs,
                 "transmitter": m.transmitter, "send_type": m.send_type,
                 "cycle_ms": m.cycle_s.map(round_ms), "timeout_ms": m.timeout_s.map(round_ms),
-                "e2e_data_id": m.e2e_data_id, "e2e_scheme": m.e2e.scheme, "wire_bits_worst_case": m.wire_bits(),
+                "e2e_data_id": m.e2e_data_id, "e2e_scheme": m.e2e.scheme, "wire_bits_worst_case": (!m.fd).then(|| m.wire_bits()),
                 "signals": m.signals.iter().map(|s| json!({
                     "name": s.name, "start_bit": s.start_bit, "size": s.size,
                     "byte_order": if s.little_endian { "little_endian" } else { "big_endian" },
@@ -220,6 +220,13 @@ fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
             },
             m.transmitter.as_deref().unwrap_or("-")
         )?;
+        if m.fd {
+            writeln!(
+                out,
+                "      CAN FD frames, bit-rate switch {}",
+                if m.brs { "on" } else { "off" }
+            )?;
+        }
         if let Some(c) = m.ignored_cycle_s {
             writeln!(
                 out,
@@ -260,11 +267,22 @@ fn print_table(out: &mut impl Write, db: &Database) -> std::io::Result<()> {
             )?;
         }
     }
+    let fd = db
+        .messages
+        .iter()
+        .filter(|m| m.fd && m.cycle_s.is_some())
+        .count();
     writeln!(
         out,
-        "  bus load of the cyclic messages (worst-case bit stuffing): {:.1} % at 500 kbit/s, {:.1} % at 1 Mbit/s",
+        "  bus load of the cyclic {}messages (worst-case bit stuffing): {:.1} % at 500 kbit/s, {:.1} % at 1 Mbit/s{}",
+        if fd > 0 { "classic " } else { "" },
         100.0 * db.bus_load(500e3),
-        100.0 * db.bus_load(1e6)
+        100.0 * db.bus_load(1e6),
+        if fd > 0 {
+            format!(" ({fd} cyclic CAN FD messages not counted: their data phase runs at the data bit rate)")
+        } else {
+            String::new()
+        }
     )
 }
 
@@ -587,7 +605,9 @@ pub fn encode(
     for n in notes {
         crate::errln!("{n}");
     }
-    let f = Frame::new(m.id, m.extended, &data[..m.size]);
+    let f = Frame::new(m.id, m.extended, &data[..m.size])
+        .fd(m.fd)
+        .brs(m.brs);
     out!("{}", candump::format_frame(&f))?;
     Ok(())
 }

@@ -141,6 +141,28 @@ pub fn open_bus(spec: &BusSpec) -> anyhow::Result<Box<dyn Bus + Send>> {
     })
 }
 
+/// Refuses to start a node whose messages include CAN FD ones on a bus that carries classic CAN
+/// only (every such frame would fail to send): names them and the cure.
+fn require_fd(bus: &dyn Bus, l: &Loaded, sent: &[usize]) -> anyhow::Result<()> {
+    let fd: Vec<&str> = sent
+        .iter()
+        .map(|&mi| &l.db.messages[mi])
+        .filter(|m| m.fd)
+        .map(|m| m.name.as_str())
+        .collect();
+    if fd.is_empty() || bus.carries_fd() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{} carries classic CAN only (MTU 16), but {} {} CAN FD in the DBC (VFrameFormat, or more \
+         than 8 bytes): set up a CAN FD controller with `ip link set IF type can bitrate B \
+         dbitrate D fd on`, a vcan with `ip link set IF mtu 72`",
+        l.spec,
+        fd.join(", "),
+        if fd.len() == 1 { "is" } else { "are" }
+    )
+}
+
 fn config(args: &ProcArgs, l: &Loaded, period_s: f64, phase_s: f64) -> ProcessConfig {
     let dur = args.duration_s.unwrap_or(l.s.scenario.duration_s);
     ProcessConfig {
@@ -246,6 +268,7 @@ pub fn plant(args: ProcArgs) -> anyhow::Result<()> {
     let sig = Signals::catch()?;
     let l = load(&args)?;
     let bus = open_bus(&l.spec)?;
+    require_fd(&*bus, &l, &l.roles.plant_tx())?;
     let mut w = trace_file(&args.out, "plant-trace.csv", trace::TRACE_HEADER)?;
     let node = PlantNode::new(&l.s.plant_node_params(), &l.db, l.roles, 0.0)
         .map_err(anyhow::Error::msg)?;
@@ -349,7 +372,9 @@ pub fn ecu(a: EcuArgs) -> anyhow::Result<()> {
     // The interface must open before the operator is asked to arm (and told "armed"): opened
     // once to find out, and again after (a socket held open while the operator types would
     // queue frames that are stale when the loop starts).
-    drop(open_bus(&l.spec)?);
+    let probe = open_bus(&l.spec)?;
+    require_fd(&*probe, &l, &l.roles.ecu_tx())?;
+    drop(probe);
     let mode = arming_mode(&a, &l.spec, &l.s)?;
     let args = a.args;
     let kind = a.tuning.unwrap_or(l.s.ecu.tuning);

@@ -34,13 +34,15 @@ pub fn parse_compact(s: &str) -> Result<Frame, ParseError> {
     let err = || ParseError(s.to_string());
     let (id, rest) = s.split_once('#').ok_or_else(err)?;
     let (id, extended) = parse_id(id).ok_or_else(err)?;
-    let data = if let Some(fd) = rest.strip_prefix('#') {
-        // One hex digit of FD flags, then data.
+    let (data, fd, brs) = if let Some(fd) = rest.strip_prefix('#') {
+        // One hex digit of FD flags (bit 0 the bit-rate switch, bit 1 ESI), then data.
         let mut it = fd.chars();
-        it.next()
-            .filter(|c| c.is_ascii_hexdigit())
-            .ok_or_else(err)?;
-        hex_bytes(it.as_str()).ok_or_else(err)?
+        let flags = it.next().and_then(|c| c.to_digit(16)).ok_or_else(err)?;
+        let data = hex_bytes(it.as_str()).ok_or_else(err)?;
+        if data.len() > 64 {
+            return Err(ParseError(format!("{s}: more than 64 bytes")));
+        }
+        (data, true, flags & 1 != 0)
     } else {
         if rest.starts_with(['R', 'r']) {
             return Err(ParseError(format!("{s}: remote frames carry no data")));
@@ -51,9 +53,9 @@ pub fn parse_compact(s: &str) -> Result<Frame, ParseError> {
                 "{s}: more than 8 bytes needs CAN FD (ID##<flags><data>)"
             )));
         }
-        b
+        (b, false, false)
     };
-    Ok(Frame::new(id, extended, &data))
+    Ok(Frame::new(id, extended, &data).fd(fd).brs(brs))
 }
 
 /// A parsed line: the frame and, for log lines, its timestamp and interface.
@@ -137,8 +139,9 @@ pub fn format_frame(f: &Frame) -> String {
         format!("{:03X}", f.id)
     };
     s.push('#');
-    if f.len > 8 {
-        s.push_str("#0");
+    if f.fd {
+        // candump's FD flags digit: bit 0 the bit-rate switch.
+        s.push_str(if f.brs { "#1" } else { "#0" });
     }
     for b in f.payload() {
         s.push_str(&format!("{b:02X}"));

@@ -7,7 +7,10 @@
 //!   `GenMsgTimeoutTime` (ms; default [`DEFAULT_TIMEOUT_CYCLES`] cycles);
 //! - E2E protection per message, declared by attributes, not by signal names:
 //!   `E2EDataID` (message, 0..65535) and `E2ESignalType` (signal: `Counter` or `CRC`);
-//! - value tables (`VAL_`), float signals (`SIG_VALTYPE_`), multiplexing.
+//! - value tables (`VAL_`), float signals (`SIG_VALTYPE_`), multiplexing;
+//! - the frame format: `VFrameFormat` (`StandardCAN_FD`/`ExtendedCAN_FD`: CAN FD whatever the
+//!   length; more than 8 bytes is CAN FD in any case) and `CANFD_BRS` (bit-rate switch of an FD
+//!   frame; default on, Vector's default).
 //!
 //! Validation rejects what would make the codec wrong or unsafe: a signal past the frame end or
 //! of size 0 or over 64 bits, overlapping signals (multiplex-aware), a zero or non-finite
@@ -227,6 +230,10 @@ pub struct MessageDef {
     pub extended: bool,
     /// Frame length in bytes (the DLC it must have).
     pub size: usize,
+    /// Sent as CAN FD frames (`VFrameFormat` `*_FD`, or more than 8 bytes).
+    pub fd: bool,
+    /// CAN FD frames with the bit-rate switch (`CANFD_BRS`, default on); false for classic.
+    pub brs: bool,
     /// Transmitter node.
     pub transmitter: Option<String>,
     /// `GenMsgSendType` as resolved (None: attribute not defined).
@@ -467,10 +474,13 @@ impl Database {
         Ok((mi, si))
     }
 
-    /// Bus load of all cyclic messages at a bit rate, worst-case stuffing.
+    /// Bus load of the cyclic classic-CAN messages at a bit rate, worst-case stuffing (a CAN FD
+    /// message's data phase runs at the controller's data bit rate, which the DBC does not give:
+    /// not counted).
     pub fn bus_load(&self, bitrate: f64) -> f64 {
         self.messages
             .iter()
+            .filter(|m| !m.fd)
             .filter_map(|m| m.cycle_s.map(|c| m.wire_bits() as f64 / c))
             .fold(0.0, |a, b| a + b)
             / bitrate
@@ -579,6 +589,42 @@ fn numeric(v: &can_dbc::NumericValue) -> f64 {
     }
 }
 
+/// A message's frame format from `VFrameFormat` and `CANFD_BRS` (own value or default): (CAN
+/// FD, bit-rate switch). A `VFrameFormat` label with `FD` in it is CAN FD (Vector's
+/// `StandardCAN_FD`, `ExtendedCAN_FD`); without an ENUM definition, Vector's indices 14 and 15
+/// are. More than 8 bytes is CAN FD whatever it says. Errors: the reason.
+fn frame_format(look: &Lookups, m: &can_dbc::Message) -> Result<(bool, bool), String> {
+    let declared_fd = match look.resolved_message_attribute(m.id, "VFrameFormat") {
+        None => false,
+        Some(v) if look.enum_labels("VFrameFormat").is_none() => match v {
+            AttributeValue::String(s) => s.contains("FD"),
+            other => matches!(attr_number(other), Some(x) if x == 14.0 || x == 15.0),
+        },
+        Some(v) => enum_label(look, "VFrameFormat", v)
+            .map_err(|why| format!("message {}: {why}", m.name))?
+            .contains("FD"),
+    };
+    let fd = declared_fd || m.size > 8;
+    let brs = match look.resolved_message_attribute(m.id, "CANFD_BRS") {
+        None => true,
+        Some(v) if look.enum_labels("CANFD_BRS").is_some() => {
+            let l = enum_label(look, "CANFD_BRS", v)
+                .map_err(|why| format!("message {}: {why}", m.name))?;
+            l == "1" || l.eq_ignore_ascii_case("on") || l.eq_ignore_ascii_case("yes")
+        }
+        Some(v) => match attr_number(v) {
+            Some(x) if x == 0.0 || x == 1.0 => x == 1.0,
+            _ => {
+                return Err(format!(
+                    "message {}: CANFD_BRS must be 0 or 1, not {v:?}",
+                    m.name
+                ))
+            }
+        },
+    };
+    Ok((fd, fd && brs))
+}
+
 /// Send types that mean "sent on a cycle".
 fn is_cyclic_send_type(t: &str) -> bool {
     let t = t.to_ascii_lowercase();
@@ -668,6 +714,14 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
                 invalid(l, format!("message {}: {why}", m.name))
             })?),
         };
+        let (fd, brs) = frame_format(&look, m).map_err(|why| {
+            let l = ["VFrameFormat", "CANFD_BRS"]
+                .iter()
+                .find_map(|a| lines.message_attributes.get(&(a.to_string(), raw_id)))
+                .copied()
+                .unwrap_or(line);
+            invalid(l, why)
+        })?;
         let cyclic = match &send_type {
             Some(t) => is_cyclic_send_type(t),
             None => !has_send_type,
@@ -913,6 +967,8 @@ fn compile(file: &Path, text: &str, dbc: &can_dbc::Dbc) -> Result<Database, DbcE
             id,
             extended,
             size,
+            fd,
+            brs,
             transmitter: m.transmitter.clone(),
             send_type,
             cycle_s,

@@ -122,6 +122,8 @@ impl TxScheduler {
         let mut slot = self.slots.iter_mut().find(|s| s.msg == mi);
         out.id = m.id;
         out.extended = m.extended;
+        out.fd = m.fd;
+        out.brs = m.brs;
         out.len = m.size as u8;
         out.data = [0; 64];
         let counter = match slot.as_deref_mut() {

@@ -192,6 +192,18 @@ def resolve_config(path, bsg_hil=None):
     return files, bus.get("e2e", {})
 
 
+def brs(db, m):
+    """A CAN FD message's bit-rate switch as the bench reads the DBC: `CANFD_BRS` (its own value
+    or the default; an ENUM's index or label), on without one (Vector's default)."""
+    own = (m.dbc.attributes if m.dbc else {}).get("CANFD_BRS")
+    definition = (db.dbc.attribute_definitions if db.dbc else {}).get("CANFD_BRS")
+    v = own.value if own is not None else definition.default_value if definition is not None else 1
+    choices = getattr(definition, "choices", None)
+    if choices and isinstance(v, int) and 0 <= v < len(choices):
+        v = choices[v]
+    return str(v).strip().lower() in ("1", "on", "yes")
+
+
 def load_dbc(files):
     """One cantools database of one or more DBC files (later files add their messages), and
     each file's own (cantools keeps one file's attribute definitions: the E2E attributes of the
@@ -347,8 +359,10 @@ class Gateway:
     targets) does a dictionary lookup and a send; DBC work is done once, at start-up."""
 
     def __init__(self, a, b, db, faults, log, bus_cfg=None, interface="socketcan", specs=None):
-        self.bus = {"a": can.Bus(interface=interface, channel=a, receive_own_messages=False),
-                    "b": can.Bus(interface=interface, channel=b, receive_own_messages=False)}
+        # CAN FD frames pass as they came (FD, bit-rate switch) on the interfaces that carry them.
+        fd = {"fd": True} if interface in ("socketcan", "udp_multicast") else {}
+        self.bus = {"a": can.Bus(interface=interface, channel=a, receive_own_messages=False, **fd),
+                    "b": can.Bus(interface=interface, channel=b, receive_own_messages=False, **fd)}
         self.failure = None  # the first exception of any thread: the run is void
         self.db = db
         self.faults = faults
@@ -512,7 +526,8 @@ class Gateway:
                 n = f["dlc"]
                 data = (data + bytearray(8))[:n]
                 self.record(i, k, name, frame.arbitration_id, dlc=n)
-            frame = can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id, data=bytes(data))
+            frame = can.Message(arbitration_id=frame.arbitration_id, is_extended_id=frame.is_extended_id, data=bytes(data),
+                                is_fd=frame.is_fd, bitrate_switch=frame.bitrate_switch)
             out = [(d, frame) for d, _ in out]
         return out + released
 
@@ -623,7 +638,9 @@ class Gateway:
             data = self.reprotect(m, data, counter)
             if mode == "bad_crc":
                 data[self.specs[m.name].crc_byte] ^= 0x5A
-        return can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame, data=bytes(data)), mode
+        fd = m.is_fd or len(data) > 8
+        return can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame, data=bytes(data),
+                           is_fd=fd, bitrate_switch=fd and brs(self.db, m)), mode
 
     def injector(self):
         """Bus-level injectors, in time order: injected messages, random frames, floods."""
