@@ -681,3 +681,46 @@ fn a_duplicate_is_a_miss_only_where_its_repeat_had_to_be_rejected() {
     assert_eq!(a.missed.len(), 1, "{:?}", a.problems());
     assert!(a.missed[0].contains("duplicate"), "{:?}", a.missed);
 }
+
+/// The inverter leaves torque control for one status frame mid-start (a valid frame saying
+/// ready or disabled, with the BSG at ~1250 rpm): the ECU asks for 0 N m until it is back and
+/// then starts from zero. It used to restart the I-P controller with its integrator at zero,
+/// whose first output is −K_c·ω (−1.08 N m s/rad × 130 rad/s, clamped to −75 N m): full reverse
+/// torque, the BSG turned backwards to −205 rpm. Bound: the fault-free start never asks below
+/// 0 N m; −15 N m (a fifth of the limit) leaves room for the restarted loop's own undershoot
+/// (−3.7 N m measured) and none for the kick.
+#[test]
+fn an_inverter_leaving_torque_control_mid_start_gets_no_reverse_torque() {
+    let (s, db) = scenario(&[]);
+    for state in [0, 1, 2] {
+        let text = format!(
+            "[[fault]]\nkind = \"override\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\nat_s = 0.1\nsignal = \"InvState\"\nvalue = {state}\n"
+        );
+        let r = run_text(&s, &db, &text);
+        let start: Vec<_> = r.trace.iter().filter(|x| x.t_s < 0.4).collect();
+        let min_req = start
+            .iter()
+            .map(|x| x.torque_request_nm)
+            .fold(f64::INFINITY, f64::min);
+        let min_speed = r
+            .trace
+            .iter()
+            .filter(|x| x.t_s > 0.01)
+            .map(|x| x.omega_bsg_rad_s)
+            .fold(f64::INFINITY, f64::min);
+        assert!(min_req > -15.0, "state {state}: {min_req} N m asked for");
+        assert!(
+            min_speed >= 0.0,
+            "state {state}: the BSG turned at {min_speed} rad/s"
+        );
+        // The glitch is seen (0 N m while out of torque control) and the start completes.
+        let at = |t: f64| {
+            start
+                .iter()
+                .find(|x| (x.t_s - t).abs() < 1e-6)
+                .map(|x| x.torque_request_nm)
+        };
+        assert_eq!(at(0.102), Some(0.0), "state {state}");
+        assert!(r.summary.idle_held, "state {state}");
+    }
+}

@@ -324,6 +324,9 @@ pub struct Ecu {
     moved_since_start: bool,
     notch: Option<filter::Biquad>,
     notch_primed: bool,
+    /// The controller starts afresh at the next speed sample ([`SpeedController::reset_at`]):
+    /// set at each start and while the inverter is out of torque control.
+    ctl_fresh: bool,
     release: release::Release,
     /// `[ecu.identify]`: the excitation, from the release + its settle time.
     excitation: Option<excitation::Excitation>,
@@ -383,6 +386,7 @@ impl Ecu {
             moved_since_start: false,
             notch: tuning.measurement_notch,
             notch_primed: false,
+            ctl_fresh: true,
             excitation: s.ecu.identify.as_ref().map(excitation::Excitation::new),
             excitation_nm: 0.0,
             release: release::Release::new(
@@ -684,10 +688,13 @@ impl Ecu {
                 self.held_torque_nm = 0.0;
             }
             EcuState::Cranking if !torque_allowed => {
-                // The inverter is not in torque control (entering it, or the handshake): 0 N m,
-                // the controller reset. It never winds up against torque nobody applies, and
-                // torque starts from zero.
+                // The inverter is not in torque control (entering it, the handshake, or it left
+                // it mid-start): 0 N m, the controller reset. It never winds up against torque
+                // nobody applies, and torque starts from zero, also with the rotor spinning: the
+                // controller restarts at the speed it then reads, the measurement notch too.
                 self.ctl.reset();
+                self.ctl_fresh = true;
+                self.notch_primed = false;
                 out.inverter_enable = torque_mode;
                 out.fuel_enable = true;
                 out.speed_ref_rad_s = self.ref_rad_s;
@@ -723,6 +730,10 @@ impl Ecu {
                     None => raw,
                 };
                 let lim = torque_limit_nm(self.max_nm(inp), self.max_power_w, raw);
+                if self.ctl_fresh {
+                    self.ctl.reset_at(meas);
+                    self.ctl_fresh = false;
+                }
                 let c = self.ctl.step(self.ref_rad_s, meas, lim, dt_s);
                 out.torque_request_nm = c.torque_nm;
                 out.saturated = c.saturated;
@@ -815,6 +826,7 @@ impl Ecu {
         self.crank_t0 = t;
         self.ref_rad_s = 0.0;
         self.ctl.reset();
+        self.ctl_fresh = true;
         EcuState::Cranking
     }
 

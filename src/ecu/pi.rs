@@ -41,6 +41,18 @@ impl SpeedController {
         self.integral_nm = 0.0;
     }
 
+    /// Starts the controller at the speed the machine already turns at: the integrator cancels
+    /// the proportional part on the measurement, so the first output is what a start from rest
+    /// gives (`K_c b ω_R`: zero in the I-P form), not `−K_c ω` (full reverse torque when torque
+    /// control resumes with the rotor spinning).
+    pub fn reset_at(&mut self, meas_rad_s: f64) {
+        self.integral_nm = if meas_rad_s.is_finite() {
+            self.kc_nms_rad * meas_rad_s
+        } else {
+            0.0
+        };
+    }
+
     /// One sample: reference and measured BSG speed, torque limit magnitude, sample period.
     pub fn step(
         &mut self,
