@@ -1031,7 +1031,19 @@ fn small_input_errors_say_what_and_where() {
             "--count",
             "3",
         ],
-        &["--max-faults: at least 1"],
+        &["--max-faults 0: 1 to 1000"],
+    );
+    // Bounded: a million used to draw a scenario that filled gigabytes before it ran.
+    fails_with_2(
+        &[
+            "campaign",
+            "config/engine-start.toml",
+            "--max-faults",
+            "1000000",
+            "--count",
+            "3",
+        ],
+        &["--max-faults 1000000: 1 to 1000"],
     );
     fails_with_2(
         &[

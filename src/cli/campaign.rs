@@ -28,7 +28,7 @@ pub struct CampaignArgs {
     /// Run only the scenario of this seed (as printed for a disagreement), with its account.
     #[arg(long, value_name = "SEED")]
     pub scenario_seed: Option<u64>,
-    /// Faults per scenario: 1 to this many.
+    /// Faults per scenario: 1 to this many (at most 1000).
     #[arg(long, default_value_t = 2)]
     pub max_faults: usize,
     /// Worker threads (default: every core).
@@ -46,12 +46,19 @@ pub struct CampaignArgs {
     pub out: PathBuf,
 }
 
+/// The largest `--max-faults`: a bound, as for every number the bench reads (a million drew a
+/// scenario that filled 5 GB before it ran).
+pub const MAX_FAULTS: usize = 1000;
+
 /// `bsg-hil campaign`.
 pub fn run(a: CampaignArgs) -> anyhow::Result<()> {
-    if a.max_faults == 0 {
-        return Err(UsageError(
-            "--max-faults: at least 1 (each scenario draws 1 to this many faults)".into(),
-        )
+    if !(1..=MAX_FAULTS).contains(&a.max_faults) {
+        return Err(UsageError(format!(
+            "--max-faults {}: 1 to {MAX_FAULTS} (each scenario draws 1 to this many faults; the \
+             account keeps every frame each one touched, and beyond a few hundred in a run of \
+             seconds the faults only hide one another)",
+            a.max_faults
+        ))
         .into());
     }
     let s = Scenario::load(&a.scenario, &a.set)?;
