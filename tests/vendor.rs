@@ -359,3 +359,32 @@ fn a_torque_loop_without_e2e_is_warned_of() {
         "{w:?}"
     );
 }
+
+/// A role on a multiplexed message is refused at load, naming the key: its signal is in some
+/// frames only and decodes as NaN in the others, which the ECU read as "no derating" (a
+/// new user's vendor DBC with the available torque on page 1 of a multiplexed status).
+#[test]
+fn a_role_on_a_multiplexed_message_is_refused() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("dbc/bsg_p0.dbc")).unwrap();
+    // FaultBits becomes the page switch, TorqueAvail page 1's.
+    let text = text
+        .replace(" SG_ FaultBits : 48|8@1+", " SG_ FaultBits M : 48|8@1+")
+        .replace(
+            " SG_ TorqueAvail : 56|8@1+",
+            " SG_ TorqueAvail m1 : 56|8@1+",
+        );
+    let dir = root.join("target/test-vendor-mux");
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("bsg_p0_mux.dbc");
+    std::fs::write(&f, text).unwrap();
+    let set = format!("bus.dbc=\"{}\"", f.display());
+    let sets = vec![set];
+    let s = Scenario::load(&root.join("config/engine-start.toml"), &sets).unwrap();
+    let db = s.load_dbc().unwrap();
+    let e = s.resolve_roles(&db).unwrap_err().to_string();
+    assert!(
+        e.contains("bus.roles.") && e.contains("INV_Status is multiplexed"),
+        "{e}"
+    );
+}

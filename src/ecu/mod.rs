@@ -432,11 +432,13 @@ impl Ecu {
     }
 
     /// The torque limit before the power limit: the configured one, below it what the inverter
-    /// reports available (never negative; a non-finite report is none).
+    /// reports available (never negative; a report that is not a number: 0 N m, none available).
     fn max_nm(&self, inp: &EcuInputs) -> f64 {
         match inp.torque_available_nm {
             Some(a) if a.is_finite() => self.max_torque_nm.min(a.max(0.0)),
-            _ => self.max_torque_nm,
+            // A derating that cannot be read is none available, never "no derating".
+            Some(_) => 0.0,
+            None => self.max_torque_nm,
         }
     }
 

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::safety::{InverterState, OpMode};
-use crate::dbc::{Database, E2eRole};
+use crate::dbc::{Database, E2eRole, Mux};
 use crate::ecu::Command;
 use crate::plant::engine::EngineState;
 
@@ -879,6 +879,21 @@ impl Resolved {
                     format!(
                         "this is message {}'s E2E {what} in [bus.e2e.{}], not data",
                         m.name, m.name
+                    ),
+                ));
+            }
+            // A multiplexed signal (or the switch) is in some frames only: in the others it
+            // decodes as NaN, and the role's value would be lost every other frame (a derating
+            // read as "no derating", a voltage that never settles) while the message is fresh.
+            if m.mux_switch.is_some() || m.extended_mux || sd.mux != Mux::Plain {
+                return Err(err(
+                    dotted,
+                    format!(
+                        "message {} is multiplexed: roles on a multiplexed message are not \
+                         supported (its pages arrive in turn, and a role would read a signal \
+                         only some frames carry); bind a signal of a message without a \
+                         multiplexor, or leave this role out",
+                        m.name
                     ),
                 ));
             }
