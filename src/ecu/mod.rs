@@ -1104,7 +1104,8 @@ mod tests {
     /// An inverter derating to 20 N m (its reported available torque): the speed controller's
     /// request stays within it while cranking from standstill, where it asks for the configured
     /// 75 N m otherwise, and its integrator holds (saturated, anti-windup); a report of NaN or
-    /// below zero is read as none or zero.
+    /// below zero is read as zero available (a derating the ECU cannot read is no licence for
+    /// the full limit).
     #[test]
     fn the_request_stays_within_the_torque_the_inverter_reports_available() {
         let run = |available: Option<f64>| {
@@ -1129,7 +1130,7 @@ mod tests {
             "{derated:?}"
         );
         assert!(derated.iter().filter(|o| o.0 == 20.0).count() > 40);
-        assert_eq!(run(Some(f64::NAN)), free);
+        assert!(run(Some(f64::NAN)).iter().all(|o| o.0 == 0.0));
         assert!(run(Some(-5.0)).iter().all(|o| o.0 == 0.0));
     }
 
