@@ -69,66 +69,64 @@ pub struct Line {
     pub frame: Frame,
 }
 
-/// Parses one line in any of the three formats. Blank lines and `#` comments give `Ok(None)`.
+/// Parses one line in any of the three formats: the log format (`(ts) iface ID#DATA`,
+/// `candump -l`), the compact one (`[iface] ID#DATA`), and the screen one (`iface ID [n] b0 b1 ...`),
+/// also with candump's timestamps in front (`-ta`, `-tz`, `-td`: `(1700000000.123456)`, kept as
+/// the time; `-tA`: `(2024-01-01 10:00:00.123456)`, read as no time). Blank lines and `//`
+/// comments give `Ok(None)`.
 pub fn parse_line(line: &str) -> Result<Option<Line>, ParseError> {
     let l = line.trim();
     if l.is_empty() || l.starts_with("//") {
         return Ok(None);
     }
-    let toks: Vec<&str> = l.split_whitespace().collect();
-    // Log format: (ts) iface frame
-    if let Some(ts) = toks[0].strip_prefix('(').and_then(|t| t.strip_suffix(')')) {
-        let t = ts.parse::<f64>().map_err(|_| ParseError(line.into()))?;
-        let frame_tok = toks
-            .get(2)
-            .or(toks.get(1))
-            .ok_or_else(|| ParseError(line.into()))?;
-        return Ok(Some(Line {
-            t_s: Some(t),
-            iface: (toks.len() > 2).then(|| toks[1].to_string()),
-            frame: parse_compact(frame_tok)?,
-        }));
-    }
-    if toks.len() == 1 {
-        return Ok(Some(Line {
-            t_s: None,
-            iface: None,
-            frame: parse_compact(toks[0])?,
-        }));
-    }
-    // Screen format: iface ID [n] b0 b1 ...
-    if toks.len() >= 3 {
-        let lenpos = toks
-            .iter()
-            .position(|t| t.starts_with('[') && t.ends_with(']'));
-        if let Some(p) = lenpos.filter(|&p| p >= 1) {
-            let (id, extended) = parse_id(toks[p - 1]).ok_or_else(|| ParseError(line.into()))?;
-            let n: usize = toks[p][1..toks[p].len() - 1]
-                .parse()
-                .map_err(|_| ParseError(line.into()))?;
-            let bytes: Option<Vec<u8>> = toks[p + 1..]
-                .iter()
-                .map(|b| u8::from_str_radix(b, 16).ok())
-                .collect();
-            let bytes = bytes
-                .filter(|b| b.len() == n && n <= 64)
-                .ok_or_else(|| ParseError(line.into()))?;
-            return Ok(Some(Line {
-                t_s: None,
-                iface: (p >= 2).then(|| toks[p - 2].to_string()),
-                frame: Frame::new(id, extended, &bytes),
-            }));
+    let bad = || ParseError(line.into());
+    // A timestamp in parentheses first: a number, or candump -tA's date and time.
+    let (t_s, rest) = match l.strip_prefix('(') {
+        Some(r) => {
+            let (inside, rest) = r.split_once(')').ok_or_else(bad)?;
+            let inside = inside.trim();
+            let t = match inside.parse::<f64>() {
+                Ok(t) if t.is_finite() => Some(t),
+                _ if inside.contains('-') && inside.contains(':') => None,
+                _ => return Err(bad()),
+            };
+            (t, rest)
         }
-    }
-    // "iface ID#DATA"
-    if toks.len() == 2 {
+        None => (None, l),
+    };
+    let toks: Vec<&str> = rest.split_whitespace().collect();
+    // Screen format: [iface] ID [n] b0 b1 ...
+    let lenpos = toks
+        .iter()
+        .position(|t| t.len() > 2 && t.starts_with('[') && t.ends_with(']'));
+    if let Some(p) = lenpos.filter(|&p| (1..=2).contains(&p)) {
+        let (id, extended) = parse_id(toks[p - 1]).ok_or_else(bad)?;
+        let n: usize = toks[p][1..toks[p].len() - 1].parse().map_err(|_| bad())?;
+        let bytes: Option<Vec<u8>> = toks[p + 1..]
+            .iter()
+            .map(|b| u8::from_str_radix(b, 16).ok())
+            .collect();
+        let bytes = bytes.filter(|b| b.len() == n && n <= 64).ok_or_else(bad)?;
         return Ok(Some(Line {
-            t_s: None,
-            iface: Some(toks[0].to_string()),
-            frame: parse_compact(toks[1])?,
+            t_s,
+            iface: (p == 2).then(|| toks[0].to_string()),
+            frame: Frame::new(id, extended, &bytes),
         }));
     }
-    Err(ParseError(line.into()))
+    // Compact, with the interface in front or not: "[iface] ID#DATA".
+    match toks.as_slice() {
+        [frame] => Ok(Some(Line {
+            t_s,
+            iface: None,
+            frame: parse_compact(frame)?,
+        })),
+        [iface, frame] => Ok(Some(Line {
+            t_s,
+            iface: Some(iface.to_string()),
+            frame: parse_compact(frame)?,
+        })),
+        _ => Err(bad()),
+    }
 }
 
 /// `123#DEADBEEF` (3 hex digits standard, 8 extended; `##0` prefix for frames over 8 bytes).
@@ -157,6 +155,43 @@ pub fn format_log_line(t_s: f64, iface: &str, f: &Frame) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// candump's screen format with each of its timestamp options (`-ta`, `-tz`, `-td`, `-tA`),
+    /// as candump 2023.03 prints them: the frame, the interface, and the time where it is one.
+    #[test]
+    fn parses_the_screen_format_with_candumps_timestamps() {
+        let data = [0xFB, 0x2E, 0, 0, 0, 0, 0, 0];
+        for (line, t) in [
+            (
+                " (1700000000.123456)  can0  0CF00B28   [8]  FB 2E 00 00 00 00 00 00",
+                Some(1_700_000_000.123456),
+            ),
+            (
+                " (000.001000)  can0  110   [8]  FB 2E 00 00 00 00 00 00",
+                Some(0.001),
+            ),
+            (
+                " (2024-01-01 10:00:00.123456)  can0  110   [8]  FB 2E 00 00 00 00 00 00",
+                None,
+            ),
+            ("  can0  110   [8]  FB 2E 00 00 00 00 00 00", None),
+        ] {
+            let l = parse_line(line).unwrap().unwrap();
+            assert_eq!(l.t_s, t, "{line}");
+            assert_eq!(l.iface.as_deref(), Some("can0"), "{line}");
+            assert_eq!(l.frame.payload(), &data[..], "{line}");
+        }
+        let l = parse_line(" (1.5)  can0  0CF00B28   [8]  FB 2E 00 00 00 00 00 00").unwrap();
+        assert!(l.unwrap().frame.extended);
+        for bad in [
+            "(1.5 can0 110#00",
+            "(x) can0 110#00",
+            " (1.5)  can0  110   [8]  FB 2E",
+            "(1.5) a b 110#00",
+        ] {
+            assert!(parse_line(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn parses_all_three_formats() {
