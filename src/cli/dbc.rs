@@ -38,9 +38,10 @@ pub enum DbcCmd {
         strict: bool,
     },
     /// Encode one frame and print it in candump format (`ID#DATA`). Signals not named are 0;
-    /// the E2E counter is as given (default 0) and the CRC is computed. A value the DBC cannot
-    /// carry exactly is refused (exit 2), never rounded: a fraction of an integer signal's
-    /// resolution, or a number that is no code of an enumerated signal's value table.
+    /// the E2E counter is as given (default 0) and the CRC is computed. A value that would change
+    /// its meaning is refused (exit 2), never rounded: a fraction into an unscaled integer
+    /// signal, or a number that is no code of an enumerated signal's value table. A scaled
+    /// physical value takes the nearest step, told on stderr (`sent as`).
     Encode {
         #[command(flatten)]
         src: DbcSource,
