@@ -60,8 +60,8 @@ pub enum DbcCmd {
         /// The DBC.
         #[arg(long, default_value = "dbc/bsg_p0.dbc")]
         dbc: PathBuf,
-        /// Frames to process.
-        #[arg(long, default_value_t = 2_000_000)]
+        /// Frames to process (at least 4: one of each kind of work).
+        #[arg(long, default_value_t = 2_000_000, value_parser = clap::value_parser!(u64).range(4..=1_000_000_000))]
         frames: u64,
     },
 }
@@ -104,7 +104,7 @@ pub fn run(cmd: DbcCmd) -> anyhow::Result<()> {
             signals,
             raw,
         } => encode(&src.load()?, &message, &signals, raw),
-        DbcCmd::Bench { dbc, frames } => bench(&dbc, frames.max(1)),
+        DbcCmd::Bench { dbc, frames } => bench(&dbc, frames),
     }
 }
 

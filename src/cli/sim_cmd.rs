@@ -38,8 +38,8 @@ pub struct SimArgs {
     #[arg(long, default_value = "target/sim")]
     pub out: PathBuf,
     /// Benchmark instead: run the scenario N times without writing files and print the
-    /// real-time factor (simulated s per wall s).
-    #[arg(long, value_name = "N")]
+    /// real-time factor (simulated s per wall s). N: 1 to 100000.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub bench: Option<u32>,
     /// Go on with a trace of more than a million rows (scenario.duration_s /
     /// sim.trace_period_s); without it such a run is refused before it starts.
@@ -78,7 +78,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<()> {
             ))
             .into());
         }
-        return run_bench(&s, &kinds, n.max(1));
+        return run_bench(&s, &kinds, n);
     }
     let faults = match &a.faults {
         Some(f) => {
