@@ -153,7 +153,10 @@ fn run_sim(
             crate::cli::campaign::write_fault_run(&dir, db, sc, &fr.log, &acc)?;
             if let Some(f) = &fr.log.failure {
                 // As the gateway: a fault that could not happen voids the run.
-                anyhow::bail!("the fault scenario could not run as written, the run is void: {f}");
+                let file = format!("{}: ", sc.file.display());
+                anyhow::bail!(
+                    "{file}the fault scenario could not run as written, the run is void: {f}"
+                );
             }
             // Both told when both hold: a campaign's saved scenario (random draws, some of
             // which may never act) is run here to reproduce its disagreement, which must not
@@ -175,7 +178,8 @@ fn run_sim(
                 ));
             }
             if !why.is_empty() {
-                anyhow::bail!("{}", why.join("; and "));
+                let file = format!("{}: ", sc.file.display());
+                anyhow::bail!("{file}{}", why.join("; and "));
             }
         }
         runs.push(r);
