@@ -916,7 +916,20 @@ pub fn summarize(s: &Scenario, tuning: Tuning, trace: &[TraceRow], r: RunFacts) 
         warnings.push("the crank never reached 750 rpm".into());
     }
     if r.release.is_none() {
-        warnings.push("speed control was never released (the engine did not take over)".into());
+        // Why, as far as the run shows it: the engine never ran, or the ECU stopped first.
+        let release_due_s = s.ecu.start.begin_s + s.ecu.start.release_s;
+        warnings.push(if s.scenario.duration_s < release_due_s {
+            format!(
+                "speed control was never released: the run ends at {} s, before the release at {} s",
+                s.scenario.duration_s, release_due_s
+            )
+        } else if r.t_fire.is_none() {
+            "speed control was never released (the engine never fired)".into()
+        } else {
+            "speed control was never released: the engine fired, but the ECU stopped cranking \
+             before the release (see its state and the safe-state warning)"
+                .into()
+        });
     }
     let drive = s.vehicle.as_ref().map(|_| VehicleSummary::of(trace));
     let launch = drive.as_ref().and_then(|d| d.1);
