@@ -388,3 +388,37 @@ fn a_role_on_a_multiplexed_message_is_refused() {
         "{e}"
     );
 }
+
+/// A state or mode map whose codes are swapped within the DBC's value table passes every check
+/// (both sides of a dry run agree); the labels tell: a warning names the code, its label, what
+/// the label reads as and what the map makes it. The shipped mapping has none.
+#[test]
+fn a_map_that_contradicts_the_dbc_labels_is_warned_of() {
+    let warned = |s: &Scenario| {
+        let db = s.load_dbc().unwrap();
+        s.resolve_roles(&db).unwrap().label_warnings(&db)
+    };
+    assert_eq!(warned(&load(&[])), Vec::<String>::new());
+    // 8 "Fault" read as init, 4 "Run" as fault (and 0 "Boot" as torque control).
+    let w = warned(&load(&[
+        r#"bus.roles.inverter_state={ signal = "MCU_Status1.MCU_OpState", map = { 0 = "torque-control", 1 = "disabled", 2 = "disabled", 3 = "ready", 4 = "fault", 8 = "init", 9 = "fault" } }"#,
+    ]));
+    for needle in [
+        "DBC code 8 of MCU_Status1.MCU_OpState is \"Fault\" in its value table, which reads as `fault`, but the map makes it `init`",
+        "code 4 of MCU_Status1.MCU_OpState is \"Run\" in its value table, which reads as `torque-control`, but the map makes it `fault`",
+        "code 0 of MCU_Status1.MCU_OpState is \"Boot\" in its value table, which reads as `init`",
+    ] {
+        assert!(w.iter().any(|x| x.contains(needle)), "{needle}: {w:?}");
+    }
+    assert_eq!(w.len(), 3, "{w:?}");
+    // The mode sent: torque and fault reset swapped.
+    let w = warned(&load(&[
+        r#"bus.roles.inverter_mode={ signal = "MCU_Command.MCU_ModeReq", map = { off = 0, standby = 2, torque = 7, fault-reset = 5 } }"#,
+    ]));
+    assert_eq!(w.len(), 2, "{w:?}");
+    assert!(
+        w.iter()
+            .any(|x| x.contains("\"ClearFault\"") && x.contains("makes it `torque`")),
+        "{w:?}"
+    );
+}

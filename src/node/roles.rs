@@ -1160,10 +1160,59 @@ impl Resolved {
     }
 
     /// Every warning the roles give against the DBC ([`Self::sender_warnings`],
-    /// [`Self::e2e_warnings`]): what `sim`, `config` and the processes tell.
+    /// [`Self::e2e_warnings`], [`Self::label_warnings`]): what `sim`, `config` and the processes
+    /// tell.
     pub fn warnings(&self, db: &Database) -> Vec<String> {
         let mut w = self.sender_warnings(db);
         w.extend(self.e2e_warnings(db));
+        w.extend(self.label_warnings(db));
+        w
+    }
+
+    /// A state or mode map whose DBC label names another bench state than the one it is mapped
+    /// to (`7 = "init"` where the DBC calls 7 `Error`, `torque = 8` where 8 is `Reset`): codes
+    /// swapped within the value table pass every check at load and a dry run alike, since both
+    /// sides then agree; against a real inverter they hide its faults or ask for the wrong
+    /// mode. Keywords per bench name ([`label_keywords`]); a label naming none (`SNA`,
+    /// `State5`) tells nothing and is not warned of.
+    pub fn label_warnings(&self, db: &Database) -> Vec<String> {
+        let mut w = Vec::new();
+        for spec in ROLES.iter() {
+            let (Some(b), names) = (self.get(spec.id), spec.codes.names()) else {
+                continue;
+            };
+            if !matches!(spec.codes, Codes::OpMode | Codes::InverterState) {
+                continue;
+            }
+            let sd = &db.messages[b.at.msg].signals[b.at.sig];
+            for &(dbc, bench) in &b.codes[..b.n_codes] {
+                let raw = ((dbc - sd.offset) / sd.factor).round() as i64;
+                let Some((_, label)) = sd.values.iter().find(|(r, _)| *r == raw) else {
+                    continue;
+                };
+                let Some(&(own, _)) = names.iter().find(|n| n.1 == bench) else {
+                    continue;
+                };
+                let says = |name: &str| {
+                    let l = label.to_ascii_lowercase();
+                    label_keywords(name).iter().any(|k| l.contains(k))
+                };
+                if says(own) {
+                    continue;
+                }
+                if let Some(&(other, _)) = names.iter().find(|n| n.0 != own && says(n.0)) {
+                    w.push(format!(
+                        "role {}: DBC code {dbc} of {}.{} is \"{label}\" in its value table, which \
+                         reads as `{other}`, but the map makes it `{own}`: check the map against \
+                         the inverter's manual (swapped codes pass every check until real \
+                         hardware answers)",
+                        spec.name,
+                        db.messages[b.at.msg].name,
+                        sd.name
+                    ));
+                }
+            }
+        }
         w
     }
 
@@ -1208,6 +1257,23 @@ impl Resolved {
     /// Messages the ECU sends.
     pub fn ecu_tx(&self) -> Vec<usize> {
         self.tx_of(Sender::Ecu)
+    }
+}
+
+/// Words in a DBC value-table label (lower case) that name a bench state or mode, for
+/// [`Resolved::label_warnings`].
+fn label_keywords(name: &str) -> &'static [&'static str] {
+    match name {
+        "init" => &["init", "boot", "startup"],
+        // An inverter's "standby" is most often its power stage off, awaiting a request.
+        "disabled" => &["disab", "inhib", "off", "standby", "stby"],
+        "ready" => &["ready", "idle"],
+        "torque-control" | "torque" => &["torque", "trq", "run", "active", "control"],
+        "fault" => &["err", "fault", "fail", "defect"],
+        "off" => &["off", "disab", "inhib"],
+        "standby" => &["standby", "stby", "ready", "idle"],
+        "fault-reset" => &["reset", "clear", "ack", "quit"],
+        _ => &[],
     }
 }
 
