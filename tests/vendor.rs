@@ -422,3 +422,35 @@ fn a_map_that_contradicts_the_dbc_labels_is_warned_of() {
         "{w:?}"
     );
 }
+
+/// `bytes` is half-open: `[0, 6]` written for "bytes 0 to 6" leaves the vendor's alive counter
+/// (byte 6) unprotected, and `[0, 8]` takes in the checksum's own byte, which is skipped, not fed
+/// as zero. Both run (both sides agree), so each gets a warning saying what it does; the
+/// shipped `[0, 7]` none.
+#[test]
+fn an_e2e_byte_range_that_misses_the_counter_or_takes_in_the_checksum_is_warned_of() {
+    let warned = |s: &Scenario| {
+        let db = s.load_dbc().unwrap();
+        s.resolve_roles(&db)
+            .unwrap()
+            .e2e_warnings(&db)
+            .into_iter()
+            .filter(|w| w.contains("bytes = "))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(warned(&load(&[])), Vec::<String>::new());
+    let w = warned(&load(&["bus.e2e.MCU_Status1.bytes=[0, 6]"]));
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].contains("[bus.e2e.MCU_Status1]")
+            && w[0].contains("counter MCU_AliveCnt in byte 6 is outside it")
+            && w[0].contains("write [0, 7]"),
+        "{w:?}"
+    );
+    let w = warned(&load(&["bus.e2e.MCU_Command.bytes=[0, 8]"]));
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].contains("checksum MCU_Chks's own byte 7") && w[0].contains("not fed as zero"),
+        "{w:?}"
+    );
+}

@@ -1246,6 +1246,47 @@ impl Resolved {
                 ));
             }
         }
+        // A configured byte range (`bytes`, half-open) that leaves the counter out, or takes the
+        // checksum's own byte in: both are valid, and both are often a misreading of the
+        // manual (`[0, 6]` meant as bytes 0 to 6; a CRC computed with its byte as zero).
+        for m in &db.messages {
+            let (Some((from, to)), Some(ci)) = (m.e2e.covered, m.crc) else {
+                continue;
+            };
+            let bytes = |i: usize| {
+                let s = &m.signals[i];
+                let b0 = (s.start_bit / 8) as usize;
+                let b1 = (s.bits.iter().map(|&(b, _)| b as usize).max().unwrap_or(b0)).max(b0);
+                (
+                    s.bits.iter().map(|&(b, _)| b as usize).min().unwrap_or(b0),
+                    b1,
+                )
+            };
+            if let Some(k) = m.counter {
+                let (c0, c1) = bytes(k);
+                if c1 < from || c0 >= to {
+                    w.push(format!(
+                        "[bus.e2e.{}] bytes = [{from}, {to}] covers bytes {from} to {} (the \
+                         range is half-open): the counter {} in byte {c0} is outside it, so the \
+                         checksum does not protect it; if the manual says bytes {from} to {to}, \
+                         write [{from}, {}]",
+                        m.name,
+                        to - 1,
+                        m.signals[k].name,
+                        to + 1
+                    ));
+                }
+            }
+            let (k0, k1) = bytes(ci);
+            if from <= k0 && k1 < to {
+                w.push(format!(
+                    "[bus.e2e.{}] bytes = [{from}, {to}] takes in the checksum {}'s own byte \
+                     {k0}: it is skipped, not fed as zero (a checksum never covers itself); a \
+                     checksum computed over its own byte as zero is not supported",
+                    m.name, m.signals[ci].name
+                ));
+            }
+        }
         w
     }
 
