@@ -903,3 +903,23 @@ BA_ "VFrameFormat" BO_ 2147484160 15;
     let bad = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 256 M: 8 A\n SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\nBA_DEF_ BO_ \"CANFD_BRS\" INT 0 9;\nBA_ \"CANFD_BRS\" BO_ 256 3;\n";
     expect_invalid(bad, "CANFD_BRS must be 0 or 1");
 }
+
+/// Errors can-dbc gives without a position get the line of the value it names; a UTF-8 byte
+/// order mark (as Windows editors write one) is no part of the file; a name with a letter
+/// outside ASCII gets a hint (the grammar stops there with "expected multiplexer_indicator").
+#[test]
+fn unplaced_values_a_bom_and_non_ascii_names() {
+    let head = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\n";
+    let sig = " SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\n";
+    expect_invalid(&format!("{head}BO_ 256 M: -1 A\n{sig}"), "test.dbc:5:");
+    expect_invalid(
+        &format!("{head}BO_ 99999999999999999999 M: 8 A\n{sig}"),
+        "test.dbc:5:",
+    );
+    let bom = format!("\u{FEFF}{head}BO_ 256 M: 8 A\n{sig}");
+    assert_eq!(load_text(bom.as_bytes()).unwrap().messages.len(), 1);
+    expect_invalid(
+        &format!("{head}BO_ 256 M: 8 A\n SG_ Sä1 : 0|8@1+ (1,0) [0|255] \"\" A\n"),
+        "DBC names are letters, digits and _ only",
+    );
+}

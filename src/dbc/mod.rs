@@ -411,7 +411,8 @@ impl Database {
                 can_dbc::decode_cp1252(bytes).unwrap_or_else(|| String::from_utf8_lossy(bytes))
             }
         };
-        let text = text.as_ref();
+        // A UTF-8 byte-order mark, as Windows editors write one: not part of the DBC.
+        let text = text.as_ref().trim_start_matches('\u{FEFF}');
         if text.trim().is_empty() {
             return Err(DbcError::Syntax {
                 file: file.to_path_buf(),
@@ -431,10 +432,23 @@ impl Database {
             Ok(Ok(d)) => d,
             Ok(Err(e)) => {
                 let message = e.to_string();
+                let line = match pest_line(&message) {
+                    0 => value_line(text, &message),
+                    l => l,
+                };
+                // Names are C identifiers: a letter outside ASCII is where the grammar stops.
+                let hint = text
+                    .lines()
+                    .nth(line.max(1) - 1)
+                    .filter(|l| line > 0 && !l.is_ascii())
+                    .map_or("", |_| {
+                        " (the line has a character outside ASCII: DBC names are letters, digits \
+                         and _ only)"
+                    });
                 return Err(DbcError::Syntax {
                     file: file.to_path_buf(),
-                    line: pest_line(&message),
-                    message: message.replace('\n', " "),
+                    line,
+                    message: format!("{}{hint}", message.replace('\n', " ")),
                 });
             }
             Err(_) => {
@@ -485,6 +499,28 @@ impl Database {
             .fold(0.0, |a, b| a + b)
             / bitrate
     }
+}
+
+/// The line of a value the parser could not convert (`Invalid Uint value: '-1'`: can-dbc gives
+/// no position for those): the first line with that token as a whole word; 0 if none.
+fn value_line(text: &str, message: &str) -> usize {
+    let Some(v) = message
+        .split_once("value: '")
+        .and_then(|(_, r)| r.split_once('\''))
+        .map(|(v, _)| v)
+        .filter(|v| !v.is_empty())
+    else {
+        return 0;
+    };
+    text.lines()
+        .position(|l| {
+            l.split(|c: char| {
+                c.is_whitespace()
+                    || matches!(c, ':' | ';' | '|' | '@' | '(' | ')' | ',' | '[' | ']')
+            })
+            .any(|t| t == v)
+        })
+        .map_or(0, |i| i + 1)
 }
 
 /// Extracts the line from a pest message (` --> 12:5`).
