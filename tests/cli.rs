@@ -1416,3 +1416,38 @@ fn an_interface_that_does_not_open_fails_before_arming() {
     );
     assert!(!err.contains("armed by the operator"), "{err}");
 }
+
+/// `dbc encode` takes integers as the manuals write fault bits: hexadecimal and binary give the
+/// frame the decimal gives (bits checked by hand: 0x81 in byte 6 of INV_Status); a bad digit is
+/// refused naming the forms it takes.
+#[test]
+fn dbc_encode_takes_hex_and_binary_integers() {
+    let encode = |v: &str| {
+        let out = bin()
+            .args(["dbc", "encode", "--dbc", "dbc/bsg_p0.dbc", "INV_Status"])
+            .arg(format!("FaultBits={v}"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{v}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap().trim().to_string()
+    };
+    let dec = encode("129");
+    assert_eq!(&dec[4..], "2100000000008100");
+    assert_eq!(encode("0x81"), dec);
+    assert_eq!(encode("0b1000_0001"), dec);
+    fails_with_2(
+        &[
+            "dbc",
+            "encode",
+            "--dbc",
+            "dbc/bsg_p0.dbc",
+            "INV_Status",
+            "FaultBits=0xZZ",
+        ],
+        &["0x hexadecimal or 0b binary"],
+    );
+}

@@ -47,7 +47,7 @@ pub enum DbcCmd {
         src: DbcSource,
         /// Message name.
         message: String,
-        /// SIGNAL=VALUE (a number or a value-table label).
+        /// SIGNAL=VALUE (a number, an integer in 0x hexadecimal or 0b binary, or a value-table label).
         signals: Vec<String>,
         /// Take every value as given, E2E CRC included (no protection filled in), and allow codes
         /// outside a value table (to test how a receiver answers them).
@@ -439,7 +439,20 @@ fn signal_value(
         )));
     }
     let mut note = None;
-    let value = match v.parse::<f64>() {
+    // Hexadecimal and binary integers as TOML and the manuals write fault bits (`0x8001`, `0b101`).
+    let radix = |p: &str, r: u32| {
+        let (neg, t) = v.strip_prefix('-').map_or((false, v), |t| (true, t));
+        t.strip_prefix(p)
+            .filter(|d| !d.is_empty())
+            .and_then(|d| i128::from_str_radix(&d.replace('_', ""), r).ok())
+            .filter(|x| x.unsigned_abs() <= 1 << 53)
+            .map(|x| if neg { -(x as f64) } else { x as f64 })
+    };
+    let parsed = radix("0x", 16)
+        .or_else(|| radix("0X", 16))
+        .or_else(|| radix("0b", 2))
+        .map_or_else(|| v.parse::<f64>(), Ok);
+    let value = match parsed {
         Ok(x) => {
             note = exact(m, s, x, raw)?;
             x
@@ -452,7 +465,8 @@ fn signal_value(
                 .map(|(r, _)| *r)
                 .ok_or_else(|| {
                     UsageError(format!(
-                        "{}.{name}: `{v}` is neither a number nor a label of its value table",
+                        "{}.{name}: `{v}` is neither a number (decimal, 0x hexadecimal or 0b \
+                         binary) nor a label of its value table",
                         m.name
                     ))
                 })?;
