@@ -56,8 +56,10 @@ pub enum SimError {
     #[error("{0}")]
     Node(String),
     /// Periods that do not fit the substep grid.
-    #[error("key `{key}`: {message}")]
+    #[error("{}: key `{key}`: {message}", file.display())]
     Timing {
+        /// The scenario file.
+        file: std::path::PathBuf,
         /// Dotted key.
         key: &'static str,
         /// Why.
@@ -333,10 +335,11 @@ pub struct SimRun {
     pub bus_log: Vec<(f64, crate::bus::Frame)>,
 }
 
-fn ticks(key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
+fn ticks(s: &Scenario, key: &'static str, period_s: f64, h: f64) -> Result<u64, SimError> {
     let n = (period_s / h).round();
     if n < 1.0 || ((n * h - period_s).abs() > 1e-6 * period_s.max(h)) {
         return Err(SimError::Timing {
+            file: s.source.clone(),
             key,
             message: format!("{period_s} s is not a whole number of plant substeps ({h} s)"),
         });
@@ -599,6 +602,7 @@ pub fn run_logged(
 ) -> Result<(SimRun, Option<FaultRun>), SimError> {
     if faults.is_some() && s.bus.link != LinkKind::Dbc {
         return Err(SimError::Timing {
+            file: s.source.clone(),
             key: "bus.link",
             message: "a fault scenario acts on frames: it needs bus.link = \"dbc\"".into(),
         });
@@ -606,7 +610,7 @@ pub fn run_logged(
     let mut fault_run = None;
     let mut link_warnings = Vec::new();
     let h = 1.0 / s.sim.substep_hz;
-    let ecu_every = ticks("ecu.cycle_s", s.ecu.cycle_s, h)?;
+    let ecu_every = ticks(s, "ecu.cycle_s", s.ecu.cycle_s, h)?;
     let trace_every = ((s.sim.trace_period_s / h).round() as u64).max(1);
     let n_ticks = (s.scenario.duration_s / h).round() as u64;
     let mut rec = Recorder {
@@ -686,7 +690,7 @@ pub fn run_logged(
             let db = s.load_dbc()?;
             let roles = s.resolve_roles(&db)?;
             link_warnings = dbc_link_warnings(s, &db, &roles);
-            ticks("bus.plant_cycle_s", s.bus.plant_cycle_s, h)?;
+            ticks(s, "bus.plant_cycle_s", s.bus.plant_cycle_s, h)?;
             let mut pnode =
                 PlantNode::new(&s.plant_node_params(), &db, roles, 0.0).map_err(SimError::Node)?;
             let mut enode = EcuNode::new(&s.ecu_node_params(), &db, roles, kind, 0.0)
