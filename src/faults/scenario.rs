@@ -342,7 +342,11 @@ fn number(
     if !x.is_finite() || below || x > hi {
         return Err(cx.err(
             key,
-            format!("{v} must be a number in {}", range(lo, hi, lo_open)),
+            format!(
+                "{} must be a number in {}",
+                crate::config::bounds::num(x),
+                range(lo, hi, lo_open)
+            ),
         ));
     }
     Ok(Some(x))
@@ -527,7 +531,7 @@ impl FaultScenario {
                     "at_s",
                     format!(
                         "{} s is at or after the end of the run (scenario.duration_s = {duration_s} s): the fault would never act",
-                        f.at_s
+                        crate::config::bounds::num(f.at_s)
                     ),
                 ));
             }
@@ -677,8 +681,11 @@ fn fault(
             return Err(cx.err(
                 key,
                 format!(
-                    "{v} does not fit in {}.{}'s {} bits",
-                    m.name, s.name, s.size
+                    "{} does not fit in {}.{}'s {} bits",
+                    crate::config::bounds::num(v),
+                    m.name,
+                    s.name,
+                    s.size
                 ),
             ));
         }
