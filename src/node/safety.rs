@@ -320,6 +320,22 @@ pub enum Implausible {
     Stuck,
 }
 
+impl Implausible {
+    /// What it means, naming the limit's key, for a report.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Implausible::Overspeed => "overspeed: beyond safety.ecu_max_speed_rpm",
+            Implausible::Reverse => "reverse: turning backwards beyond safety.ecu_max_reverse_rpm",
+            Implausible::Jump => "jump: changing faster than safety.ecu_max_accel_rpm_s",
+            Implausible::Stuck => {
+                "stuck: the same value for safety.stuck_frames frames under at least \
+                 safety.stuck_min_torque_nm: a frozen speed report, or a rotor that does not turn \
+                 (its torque, derated perhaps, below what breaks it away)"
+            }
+        }
+    }
+}
+
 /// The ECU's plausibility check of the BSG speed, fed one accepted frame at a time.
 #[derive(Debug, Clone)]
 pub struct SpeedPlausibility {

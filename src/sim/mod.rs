@@ -782,7 +782,7 @@ pub fn run_logged(
                 b.ecu
                     .first_implausible
                     .as_ref()
-                    .map(|i| format!("; first implausible speed report: {i:?}"))
+                    .map(|i| format!("; first implausible speed report: {}", i.describe()))
                     .unwrap_or_default()
             ));
         }
