@@ -684,43 +684,57 @@ fn a_duplicate_is_a_miss_only_where_its_repeat_had_to_be_rejected() {
 
 /// The inverter leaves torque control for one status frame mid-start (a valid frame saying
 /// ready or disabled, with the BSG at ~1250 rpm): the ECU asks for 0 N m until it is back and
-/// then starts from zero. It used to restart the I-P controller with its integrator at zero,
-/// whose first output is −K_c·ω (−1.08 N m s/rad × 130 rad/s, clamped to −75 N m): full reverse
-/// torque, the BSG turned backwards to −205 rpm. Bound: the fault-free start never asks below
-/// 0 N m; −15 N m (a fifth of the limit) leaves room for the restarted loop's own undershoot
-/// (−3.7 N m measured) and none for the kick.
+/// then starts from zero, for either set-point weight. It used to restart the controller with
+/// its integrator at zero, whose first output is K_c·(b·ω_R − ω): in the I-P form (b = 0)
+/// −1.08 N m s/rad × 130 rad/s, clamped to −75 N m, full reverse torque that turned the BSG
+/// backwards to −205 rpm; with b = 1 (ω_R ≈ 200 rad/s) a full forward step. Bounds: the
+/// fault-free start never asks below 0 N m; −15 N m (a fifth of the limit) leaves room for the
+/// restarted loop's own undershoot (−3.7 N m measured) and none for the kick; after the dropout
+/// no cycle's request steps by more than half the limit (37.5 N m; the kick is the full 75): the
+/// restarted controller's first output is 0, then its proportional part answers the rotor,
+/// which lost ~16 rad/s per ms without torque, with K_c · 16 rad/s ≈ 17 N m a cycle (21 N m
+/// measured), the integrator adding ~2 N m.
 #[test]
-fn an_inverter_leaving_torque_control_mid_start_gets_no_reverse_torque() {
-    let (s, db) = scenario(&[]);
-    for state in [0, 1, 2] {
-        let text = format!(
-            "[[fault]]\nkind = \"override\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\nat_s = 0.1\nsignal = \"InvState\"\nvalue = {state}\n"
-        );
-        let r = run_text(&s, &db, &text);
-        let start: Vec<_> = r.trace.iter().filter(|x| x.t_s < 0.4).collect();
-        let min_req = start
-            .iter()
-            .map(|x| x.torque_request_nm)
-            .fold(f64::INFINITY, f64::min);
-        let min_speed = r
-            .trace
-            .iter()
-            .filter(|x| x.t_s > 0.01)
-            .map(|x| x.omega_bsg_rad_s)
-            .fold(f64::INFINITY, f64::min);
-        assert!(min_req > -15.0, "state {state}: {min_req} N m asked for");
-        assert!(
-            min_speed >= 0.0,
-            "state {state}: the BSG turned at {min_speed} rad/s"
-        );
-        // The glitch is seen (0 N m while out of torque control) and the start completes.
-        let at = |t: f64| {
-            start
+fn an_inverter_leaving_torque_control_mid_start_gets_no_torque_kick() {
+    for b in ["0", "1"] {
+        let (s, db) = scenario(&[&format!("ecu.setpoint_weight={b}")]);
+        for state in [0, 1, 2] {
+            let text = format!(
+                "[[fault]]\nkind = \"override\"\nmessage = \"INV_Status\"\ndirection = \"b_to_a\"\nat_s = 0.1\nsignal = \"InvState\"\nvalue = {state}\n"
+            );
+            let r = run_text(&s, &db, &text);
+            let start: Vec<_> = r.trace.iter().filter(|x| x.t_s < 0.4).collect();
+            let min_req = start
                 .iter()
-                .find(|x| (x.t_s - t).abs() < 1e-6)
                 .map(|x| x.torque_request_nm)
-        };
-        assert_eq!(at(0.102), Some(0.0), "state {state}");
-        assert!(r.summary.idle_held, "state {state}");
+                .fold(f64::INFINITY, f64::min);
+            // After the dropout (at the start the engine may rock the rotor back by a few rpm).
+            let min_speed = r
+                .trace
+                .iter()
+                .filter(|x| x.t_s > 0.1)
+                .map(|x| x.omega_bsg_rad_s)
+                .fold(f64::INFINITY, f64::min);
+            let at = format!("b = {b}, state {state}");
+            assert!(min_req > -15.0, "{at}: {min_req} N m asked for");
+            assert!(
+                min_speed >= 0.0,
+                "{at}: the BSG turned at {min_speed} rad/s"
+            );
+            // The glitch is seen (0 N m while out of torque control), the first request after
+            // it starts near zero, and the start completes.
+            let held: Vec<_> = start
+                .iter()
+                .filter(|x| x.t_s > 0.1015)
+                .map(|x| x.torque_request_nm)
+                .collect();
+            assert_eq!(held.first(), Some(&0.0), "{at}: {:?}", &held[..6]);
+            let step = held
+                .windows(2)
+                .map(|w| (w[1] - w[0]).abs())
+                .fold(0.0, f64::max);
+            assert!(step <= 37.5, "{at}: a step of {step} N m after the dropout");
+            assert!(r.summary.idle_held, "{at}");
+        }
     }
 }

@@ -324,9 +324,13 @@ pub struct Ecu {
     moved_since_start: bool,
     notch: Option<filter::Biquad>,
     notch_primed: bool,
-    /// The controller starts afresh at the next speed sample ([`SpeedController::reset_at`]):
-    /// set at each start and while the inverter is out of torque control.
+    /// The controller restarts at the next speed sample with a zero output
+    /// ([`SpeedController::reset_at`]): set while the inverter is out of torque control after
+    /// the controller has run in this start (a dropout; the entry at a start keeps the plain
+    /// reset, from rest).
     ctl_fresh: bool,
+    /// The speed controller has run in this start.
+    ctl_ran: bool,
     release: release::Release,
     /// `[ecu.identify]`: the excitation, from the release + its settle time.
     excitation: Option<excitation::Excitation>,
@@ -386,7 +390,8 @@ impl Ecu {
             moved_since_start: false,
             notch: tuning.measurement_notch,
             notch_primed: false,
-            ctl_fresh: true,
+            ctl_fresh: false,
+            ctl_ran: false,
             excitation: s.ecu.identify.as_ref().map(excitation::Excitation::new),
             excitation_nm: 0.0,
             release: release::Release::new(
@@ -695,7 +700,7 @@ impl Ecu {
                 // nobody applies, and torque starts from zero, also with the rotor spinning: the
                 // controller restarts at the speed it then reads, the measurement notch too.
                 self.ctl.reset();
-                self.ctl_fresh = true;
+                self.ctl_fresh = self.ctl_ran;
                 self.notch_primed = false;
                 out.inverter_enable = torque_mode;
                 out.fuel_enable = true;
@@ -733,10 +738,11 @@ impl Ecu {
                 };
                 let lim = torque_limit_nm(self.max_nm(inp), self.max_power_w, raw);
                 if self.ctl_fresh {
-                    self.ctl.reset_at(meas);
+                    self.ctl.reset_at(self.ref_rad_s, meas);
                     self.ctl_fresh = false;
                 }
                 let c = self.ctl.step(self.ref_rad_s, meas, lim, dt_s);
+                self.ctl_ran = true;
                 out.torque_request_nm = c.torque_nm;
                 out.saturated = c.saturated;
                 out.inverter_enable = true;
@@ -828,7 +834,8 @@ impl Ecu {
         self.crank_t0 = t;
         self.ref_rad_s = 0.0;
         self.ctl.reset();
-        self.ctl_fresh = true;
+        self.ctl_fresh = false;
+        self.ctl_ran = false;
         EcuState::Cranking
     }
 

@@ -41,16 +41,14 @@ impl SpeedController {
         self.integral_nm = 0.0;
     }
 
-    /// Starts the controller at the speed the machine already turns at: the integrator cancels
-    /// the proportional part on the measurement, so the first output is what a start from rest
-    /// gives (`K_c b ω_R`: zero in the I-P form), not `−K_c ω` (full reverse torque when torque
-    /// control resumes with the rotor spinning).
-    pub fn reset_at(&mut self, meas_rad_s: f64) {
-        self.integral_nm = if meas_rad_s.is_finite() {
-            self.kc_nms_rad * meas_rad_s
-        } else {
-            0.0
-        };
+    /// Restarts the controller where the machine already is, its next output zero whatever the
+    /// set-point weight: the integrator takes `K_c (ω − b·ω_R)`, cancelling the proportional part
+    /// (a plain reset gives `K_c (b·ω_R − ω)` at once: full reverse torque in the I-P form when
+    /// torque control resumes with the rotor spinning, a full forward step with `b = 1` and the
+    /// rotor near its reference).
+    pub fn reset_at(&mut self, ref_rad_s: f64, meas_rad_s: f64) {
+        let z = self.kc_nms_rad * (meas_rad_s - self.setpoint_weight * ref_rad_s);
+        self.integral_nm = if z.is_finite() { z } else { 0.0 };
     }
 
     /// One sample: reference and measured BSG speed, torque limit magnitude, sample period.
