@@ -45,6 +45,10 @@ fn endpoints_fd(name: &str) -> Result<(Pair, bool), String> {
             let b = spec.open().map_err(|e| format!("{iface}: {e}"))?;
             let fd = bsg_hil::bus::socketcan::mtu(&iface)
                 .is_some_and(|m| m >= bsg_hil::bus::socketcan::CANFD_MTU);
+            // tools/vcan-vm gives its vcans CAN FD's MTU: there the FD frames must not be skipped.
+            if std::env::var_os("BSG_HIL_IN_VM").is_some() {
+                assert!(fd, "{iface}: tools/vcan-vm sets mtu 72 on its vcans");
+            }
             Ok(((a, b), fd))
         }
         _ => unreachable!(),
@@ -162,7 +166,11 @@ fn socketcan_refuses_fd_frames_on_a_classic_controller() {
         return;
     };
     let mut bus = bsg_hil::bus::socketcan::SocketCanBus::open(&iface).unwrap();
-    assert!(!bus.fd_capable(), "{iface}: an SJA1000 carries no CAN FD");
+    assert_eq!(
+        bus.fd_capable(),
+        Some(false),
+        "{iface}: an SJA1000 carries no CAN FD"
+    );
     let e = bus
         .send(&Frame::new(0x120, false, &[1; 8]).fd(true))
         .unwrap_err()

@@ -899,9 +899,17 @@ BA_ "VFrameFormat" BO_ 2147484160 15;
         let back = bsg_hil::dbc::candump::parse_compact(&text).unwrap();
         assert_eq!(back, f, "{name}: the candump line gives the frame back");
     }
-    // A CANFD_BRS that is neither 0 nor 1 without an ENUM: refused at its line.
-    let bad = "VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 256 M: 8 A\n SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\nBA_DEF_ BO_ \"CANFD_BRS\" INT 0 9;\nBA_ \"CANFD_BRS\" BO_ 256 3;\n";
-    expect_invalid(bad, "CANFD_BRS must be 0 or 1");
+    // A CANFD_BRS that is neither 0 nor 1 without an ENUM: refused on an FD message; a classic
+    // one has no bit-rate switch and does not read it.
+    let with = |size: u32| {
+        format!("VERSION \"\"\nNS_ :\nBS_:\nBU_: A\nBO_ 256 M: {size} A\n SG_ S : 0|8@1+ (1,0) [0|255] \"\" A\nBA_DEF_ BO_ \"CANFD_BRS\" INT 0 9;\nBA_ \"CANFD_BRS\" BO_ 256 3;\n")
+    };
+    expect_invalid(&with(12), "CANFD_BRS must be 0 or 1");
+    let classic = load_text(with(8).as_bytes()).unwrap();
+    assert_eq!(
+        (classic.messages[0].fd, classic.messages[0].brs),
+        (false, false)
+    );
 }
 
 /// Errors can-dbc gives without a position get the line of the value it names; a UTF-8 byte

@@ -26,8 +26,9 @@ use super::{Bus, BusError, BusStatus, Frame};
 pub struct SocketCanBus {
     sock: CanFdSocket,
     iface: String,
-    /// The interface's MTU is CAN FD's (72): it carries FD frames.
-    fd_capable: bool,
+    /// The interface's MTU is CAN FD's (72): it carries FD frames. None: the MTU could not be
+    /// read (no sysfs), and the kernel decides on each send.
+    fd_capable: Option<bool>,
     recorder: bool,
     status: BusStatus,
 }
@@ -75,7 +76,7 @@ impl SocketCanBus {
         Ok(SocketCanBus {
             sock,
             iface: iface.to_string(),
-            fd_capable: mtu(iface).is_some_and(|m| m >= CANFD_MTU),
+            fd_capable: mtu(iface).map(|m| m >= CANFD_MTU),
             recorder: false,
             status: BusStatus::default(),
         })
@@ -91,8 +92,9 @@ impl SocketCanBus {
         &self.sock
     }
 
-    /// Whether the interface carries CAN FD frames (its MTU is 72).
-    pub fn fd_capable(&self) -> bool {
+    /// Whether the interface carries CAN FD frames (its MTU is 72); None if its MTU could not
+    /// be read.
+    pub fn fd_capable(&self) -> Option<bool> {
         self.fd_capable
     }
 }
@@ -212,7 +214,7 @@ pub fn to_any(f: &Frame) -> Option<CanAnyFrame> {
 
 impl Bus for SocketCanBus {
     fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
-        if frame.fd && !self.fd_capable {
+        if frame.fd && self.fd_capable == Some(false) {
             return Err(BusError::Io(format!(
                 "{}: frame {:#x} is CAN FD and this interface carries classic CAN only (MTU \
                  16): a CAN FD controller needs `ip link set {} type can bitrate B dbitrate D fd \
@@ -246,7 +248,9 @@ impl Bus for SocketCanBus {
     }
 
     fn carries_fd(&self) -> bool {
-        self.fd_capable
+        // Unknown: not refused here (the kernel refuses an FD frame a classic interface cannot
+        // carry, counted as a send error).
+        self.fd_capable != Some(false)
     }
 
     /// The error frames counted so far and the kernel's drops from the receive queue now (one

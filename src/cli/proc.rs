@@ -154,7 +154,7 @@ fn require_fd(bus: &dyn Bus, l: &Loaded, sent: &[usize]) -> anyhow::Result<()> {
         return Ok(());
     }
     anyhow::bail!(
-        "{} carries classic CAN only (MTU 16), but {} {} CAN FD in the DBC (VFrameFormat, or more \
+        "{} carries classic CAN only (its MTU is not CAN FD's 72), but {} {} CAN FD in the DBC (VFrameFormat, or more \
          than 8 bytes): set up a CAN FD controller with `ip link set IF type can bitrate B \
          dbitrate D fd on`, a vcan with `ip link set IF mtu 72`",
         l.spec,

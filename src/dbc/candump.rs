@@ -85,8 +85,9 @@ pub fn parse_line(line: &str) -> Result<Option<Line>, ParseError> {
         Some(r) => {
             let (inside, rest) = r.split_once(')').ok_or_else(bad)?;
             let inside = inside.trim();
+            // Whether the time is usable is the reader's to judge (a replay names the line).
             let t = match inside.parse::<f64>() {
-                Ok(t) if t.is_finite() => Some(t),
+                Ok(t) => Some(t),
                 _ if inside.contains('-') && inside.contains(':') => None,
                 _ => return Err(bad()),
             };
@@ -94,12 +95,13 @@ pub fn parse_line(line: &str) -> Result<Option<Line>, ParseError> {
         }
         None => (None, l),
     };
-    let toks: Vec<&str> = rest.split_whitespace().collect();
-    // Screen format: [iface] ID [n] b0 b1 ...
+    let mut toks: Vec<&str> = rest.split_whitespace().collect();
+    // Screen format: [iface [RX|TX flags...]] ID [n] b0 b1 ... (`-x` puts the direction and
+    // flags between the interface and the ID).
     let lenpos = toks
         .iter()
         .position(|t| t.len() > 2 && t.starts_with('[') && t.ends_with(']'));
-    if let Some(p) = lenpos.filter(|&p| (1..=2).contains(&p)) {
+    if let Some(p) = lenpos.filter(|&p| p >= 1) {
         let (id, extended) = parse_id(toks[p - 1]).ok_or_else(bad)?;
         let n: usize = toks[p][1..toks[p].len() - 1].parse().map_err(|_| bad())?;
         let bytes: Option<Vec<u8>> = toks[p + 1..]
@@ -109,9 +111,13 @@ pub fn parse_line(line: &str) -> Result<Option<Line>, ParseError> {
         let bytes = bytes.filter(|b| b.len() == n && n <= 64).ok_or_else(bad)?;
         return Ok(Some(Line {
             t_s,
-            iface: (p == 2).then(|| toks[0].to_string()),
+            iface: (p >= 2).then(|| toks[0].to_string()),
             frame: Frame::new(id, extended, &bytes),
         }));
+    }
+    // `candump -l -x` ends a log line with the direction: R (received) or T (sent).
+    if toks.len() == 3 && matches!(toks[2], "R" | "T") {
+        toks.pop();
     }
     // Compact, with the interface in front or not: "[iface] ID#DATA".
     match toks.as_slice() {
@@ -175,12 +181,22 @@ mod tests {
                 None,
             ),
             ("  can0  110   [8]  FB 2E 00 00 00 00 00 00", None),
+            // -x: direction and flags between the interface and the ID.
+            (
+                " (1.25)  can0  RX - -  110   [8]  FB 2E 00 00 00 00 00 00",
+                Some(1.25),
+            ),
         ] {
             let l = parse_line(line).unwrap().unwrap();
             assert_eq!(l.t_s, t, "{line}");
             assert_eq!(l.iface.as_deref(), Some("can0"), "{line}");
             assert_eq!(l.frame.payload(), &data[..], "{line}");
         }
+        // candump -l -x: the direction after the frame.
+        let l = parse_line("(1.5) can0 110#FB2E000000000000 R")
+            .unwrap()
+            .unwrap();
+        assert_eq!((l.t_s, l.frame.payload()), (Some(1.5), &data[..]));
         let l = parse_line(" (1.5)  can0  0CF00B28   [8]  FB 2E 00 00 00 00 00 00").unwrap();
         assert!(l.unwrap().frame.extended);
         for bad in [

@@ -626,21 +626,24 @@ fn numeric(v: &can_dbc::NumericValue) -> f64 {
 }
 
 /// A message's frame format from `VFrameFormat` and `CANFD_BRS` (own value or default): (CAN
-/// FD, bit-rate switch). A `VFrameFormat` label with `FD` in it is CAN FD (Vector's
-/// `StandardCAN_FD`, `ExtendedCAN_FD`); without an ENUM definition, Vector's indices 14 and 15
-/// are. More than 8 bytes is CAN FD whatever it says. Errors: the reason.
+/// FD, bit-rate switch). A `VFrameFormat` label ending in `CAN_FD` is CAN FD (Vector's
+/// `StandardCAN_FD`, `ExtendedCAN_FD`; cantools reads `is_fd` so); without an ENUM definition,
+/// Vector's indices 14 and 15 are. More than 8 bytes is CAN FD whatever it says. `CANFD_BRS` is
+/// read for CAN FD messages only (a classic one has no bit-rate switch). Errors: the reason.
 fn frame_format(look: &Lookups, m: &can_dbc::Message) -> Result<(bool, bool), String> {
     let declared_fd = match look.resolved_message_attribute(m.id, "VFrameFormat") {
         None => false,
         Some(v) if look.enum_labels("VFrameFormat").is_none() => match v {
-            AttributeValue::String(s) => s.contains("FD"),
+            AttributeValue::String(s) => s.ends_with("CAN_FD"),
             other => matches!(attr_number(other), Some(x) if x == 14.0 || x == 15.0),
         },
         Some(v) => enum_label(look, "VFrameFormat", v)
             .map_err(|why| format!("message {}: {why}", m.name))?
-            .contains("FD"),
+            .ends_with("CAN_FD"),
     };
-    let fd = declared_fd || m.size > 8;
+    if !(declared_fd || m.size > 8) {
+        return Ok((false, false));
+    }
     let brs = match look.resolved_message_attribute(m.id, "CANFD_BRS") {
         None => true,
         Some(v) if look.enum_labels("CANFD_BRS").is_some() => {
@@ -658,7 +661,7 @@ fn frame_format(look: &Lookups, m: &can_dbc::Message) -> Result<(bool, bool), St
             }
         },
     };
-    Ok((fd, fd && brs))
+    Ok((true, brs))
 }
 
 /// Send types that mean "sent on a cycle".

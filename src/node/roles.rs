@@ -1193,9 +1193,20 @@ impl Resolved {
                 let Some(&(own, _)) = names.iter().find(|n| n.1 == bench) else {
                     continue;
                 };
+                // Words, at separators and lower-to-upper case steps (`FaultLatched`,
+                // `TORQUE_CTRL`); a word must begin with a keyword (`Inactive` is not `active`),
+                // and a negated label (`NoError`, `Not_Ready`) is not judged.
+                let words = label_words(label);
+                if words
+                    .iter()
+                    .any(|w| matches!(w.as_str(), "no" | "not" | "non" | "without"))
+                {
+                    continue;
+                }
                 let says = |name: &str| {
-                    let l = label.to_ascii_lowercase();
-                    label_keywords(name).iter().any(|k| l.contains(k))
+                    label_keywords(name)
+                        .iter()
+                        .any(|k| words.iter().any(|w| w.starts_with(k)))
                 };
                 if says(own) {
                     continue;
@@ -1265,15 +1276,15 @@ impl Resolved {
             if let Some(k) = m.counter {
                 let (c0, c1) = bytes(k);
                 if c1 < from || c0 >= to {
+                    // The range that takes the counter in too.
+                    let (a, b) = (from.min(c0), to.max(c1 + 1).min(m.size));
                     w.push(format!(
                         "[bus.e2e.{}] bytes = [{from}, {to}] covers bytes {from} to {} (the \
                          range is half-open): the counter {} in byte {c0} is outside it, so the \
-                         checksum does not protect it; if the manual says bytes {from} to {to}, \
-                         write [{from}, {}]",
+                         checksum does not protect it; to cover it too, write [{a}, {b}]",
                         m.name,
                         to - 1,
                         m.signals[k].name,
-                        to + 1
                     ));
                 }
             }
@@ -1301,8 +1312,34 @@ impl Resolved {
     }
 }
 
+/// A value-table label's words, lower case: split at anything not a letter or digit and where a
+/// lower-case letter or digit is followed by an upper-case one.
+fn label_words(label: &str) -> Vec<String> {
+    let mut words = Vec::new();
+    let mut w = String::new();
+    let mut prev_lower = false;
+    for c in label.chars() {
+        if !c.is_ascii_alphanumeric() {
+            if !w.is_empty() {
+                words.push(std::mem::take(&mut w));
+            }
+            prev_lower = false;
+            continue;
+        }
+        if c.is_ascii_uppercase() && prev_lower && !w.is_empty() {
+            words.push(std::mem::take(&mut w));
+        }
+        prev_lower = c.is_ascii_lowercase() || c.is_ascii_digit();
+        w.push(c.to_ascii_lowercase());
+    }
+    if !w.is_empty() {
+        words.push(w);
+    }
+    words
+}
+
 /// Words in a DBC value-table label (lower case) that name a bench state or mode, for
-/// [`Resolved::label_warnings`].
+/// [`Resolved::label_warnings`]: a label's word beginning with one names it.
 fn label_keywords(name: &str) -> &'static [&'static str] {
     match name {
         "init" => &["init", "boot", "startup"],
@@ -1354,6 +1391,35 @@ fn sig4(x: f64) -> String {
 
 #[cfg(test)]
 mod tests {
+    use super::{label_keywords, label_words};
+
+    /// Labels split into words as manuals write them, so that a keyword must begin a word
+    /// (`Inactive`, `Overrun` name nothing; `FaultLatched`, `TORQUE_CTRL`, `TorqueCtrl` do).
+    #[test]
+    fn labels_split_into_words() {
+        assert_eq!(label_words("FaultLatched"), ["fault", "latched"]);
+        assert_eq!(label_words("TORQUE_CTRL"), ["torque", "ctrl"]);
+        assert_eq!(label_words("NoError"), ["no", "error"]);
+        assert_eq!(label_words("Not Ready 2"), ["not", "ready", "2"]);
+        assert_eq!(label_words("State5B"), ["state5", "b"]);
+        let names = |l: &str| {
+            ["init", "disabled", "ready", "torque-control", "fault"]
+                .into_iter()
+                .filter(|n| {
+                    let w = label_words(l);
+                    label_keywords(n)
+                        .iter()
+                        .any(|k| w.iter().any(|x| x.starts_with(k)))
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(names("Inactive"), Vec::<&str>::new());
+        assert_eq!(names("Overrun"), Vec::<&str>::new());
+        assert_eq!(names("FaultLatched"), ["fault"]);
+        assert_eq!(names("TorqueCtrl"), ["torque-control"]);
+        assert_eq!(names("Standby"), ["disabled"]);
+    }
+
     use super::*;
 
     #[test]

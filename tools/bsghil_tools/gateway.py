@@ -192,15 +192,38 @@ def resolve_config(path, bsg_hil=None):
     return files, bus.get("e2e", {})
 
 
+def _attr(db, m, name):
+    """A message attribute's value, its own or the definition's default, and the ENUM choices
+    (None where it has none)."""
+    own = (m.dbc.attributes if m.dbc else {}).get(name)
+    definition = (db.dbc.attribute_definitions if db.dbc else {}).get(name)
+    v = own.value if own is not None else definition.default_value if definition is not None else None
+    choices = getattr(definition, "choices", None)
+    if choices and isinstance(v, (int, float)) and float(v).is_integer() and 0 <= v < len(choices):
+        v = choices[int(v)]
+    return v, choices
+
+
+def is_fd(db, m):
+    """Whether a message goes as CAN FD frames, as the bench reads the DBC (src/dbc/mod.rs
+    `frame_format`): a `VFrameFormat` label ending in `CAN_FD`, without an ENUM Vector's indices
+    14 and 15, and always more than 8 bytes."""
+    v, choices = _attr(db, m, "VFrameFormat")
+    if isinstance(v, str):
+        declared = v.endswith("CAN_FD")
+    else:
+        declared = not choices and v in (14, 15)
+    return declared or m.length > 8
+
+
 def brs(db, m):
     """A CAN FD message's bit-rate switch as the bench reads the DBC: `CANFD_BRS` (its own value
     or the default; an ENUM's index or label), on without one (Vector's default)."""
-    own = (m.dbc.attributes if m.dbc else {}).get("CANFD_BRS")
-    definition = (db.dbc.attribute_definitions if db.dbc else {}).get("CANFD_BRS")
-    v = own.value if own is not None else definition.default_value if definition is not None else 1
-    choices = getattr(definition, "choices", None)
-    if choices and isinstance(v, int) and 0 <= v < len(choices):
-        v = choices[v]
+    v, _ = _attr(db, m, "CANFD_BRS")
+    if v is None:
+        return True
+    if isinstance(v, (int, float)):
+        return v == 1
     return str(v).strip().lower() in ("1", "on", "yes")
 
 
@@ -638,7 +661,7 @@ class Gateway:
             data = self.reprotect(m, data, counter)
             if mode == "bad_crc":
                 data[self.specs[m.name].crc_byte] ^= 0x5A
-        fd = m.is_fd or len(data) > 8
+        fd = is_fd(self.db, m) or len(data) > 8
         return can.Message(arbitration_id=m.frame_id, is_extended_id=m.is_extended_frame, data=bytes(data),
                            is_fd=fd, bitrate_switch=fd and brs(self.db, m)), mode
 

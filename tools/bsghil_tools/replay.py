@@ -40,8 +40,10 @@ def select(log_path, db, to_node, from_iface=None):
             continue
         if t0 is None:
             t0 = msg.timestamp
+        # CAN FD frames stay CAN FD, bit-rate switch included (candump's ID##<flags><data>).
         out.append((msg.timestamp - t0, can.Message(arbitration_id=msg.arbitration_id,
-                                                    is_extended_id=msg.is_extended_id, data=msg.data)))
+                                                    is_extended_id=msg.is_extended_id, data=msg.data,
+                                                    is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch)))
     return out
 
 
@@ -92,7 +94,7 @@ def main(argv=None):
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
     except (PermissionError, OSError, AttributeError) as e:
         print(f"replay: SCHED_FIFO not available ({e}); replaying at normal priority", file=sys.stderr)
-    bus = can.Bus(interface="socketcan", channel=a.iface, receive_own_messages=False)
+    bus = can.Bus(interface="socketcan", channel=a.iface, receive_own_messages=False, fd=True)
     if a.start_from_stdin:
         print("READY", flush=True)
         start_ns = int(sys.stdin.readline())
