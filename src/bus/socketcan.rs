@@ -149,17 +149,6 @@ fn classify(iface: &str, e: io::Error) -> BusError {
     }
 }
 
-/// Converts a classic socketcan frame to ours (error and remote frames give None).
-pub fn from_socketcan(f: &CanFrame) -> Option<Frame> {
-    match f {
-        CanFrame::Data(d) => {
-            let (id, ext) = split_id(d.id());
-            Some(Frame::new(id, ext, d.data()))
-        }
-        _ => None,
-    }
-}
-
 /// Converts any socketcan frame to ours: classic or FD (error and remote frames give None).
 pub fn from_any(f: &CanAnyFrame) -> Option<Frame> {
     match f {

@@ -620,9 +620,7 @@ pub fn encode(
     for n in notes {
         crate::errln!("{n}");
     }
-    let f = Frame::new(m.id, m.extended, &data[..m.size])
-        .fd(m.fd)
-        .brs(m.brs);
+    let f = m.frame(&data[..m.size]);
     out!("{}", candump::format_frame(&f))?;
     Ok(())
 }

@@ -153,9 +153,9 @@ fn run_sim(
             crate::cli::campaign::write_fault_run(&dir, db, sc, &fr.log, &acc)?;
             if let Some(f) = &fr.log.failure {
                 // As the gateway: a fault that could not happen voids the run.
-                let file = format!("{}: ", sc.file.display());
                 anyhow::bail!(
-                    "{file}the fault scenario could not run as written, the run is void: {f}"
+                    "{}: the fault scenario could not run as written, the run is void: {f}",
+                    sc.file.display()
                 );
             }
             // Both told when both hold: a campaign's saved scenario (random draws, some of
@@ -178,8 +178,7 @@ fn run_sim(
                 ));
             }
             if !why.is_empty() {
-                let file = format!("{}: ", sc.file.display());
-                anyhow::bail!("{file}{}", why.join("; and "));
+                anyhow::bail!("{}: {}", sc.file.display(), why.join("; and "));
             }
         }
         runs.push(r);

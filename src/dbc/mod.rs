@@ -230,7 +230,7 @@ pub struct MessageDef {
     pub extended: bool,
     /// Frame length in bytes (the DLC it must have).
     pub size: usize,
-    /// Sent as CAN FD frames (`VFrameFormat` `*_FD`, or more than 8 bytes).
+    /// Sent as CAN FD frames (a `VFrameFormat` label ending in `CAN_FD`, or more than 8 bytes).
     pub fd: bool,
     /// CAN FD frames with the bit-rate switch (`CANFD_BRS`, default on); false for classic.
     pub brs: bool,
@@ -270,6 +270,14 @@ pub struct MessageDef {
 }
 
 impl MessageDef {
+    /// A frame of this message with `payload`, in its format (CAN FD and bit-rate switch as
+    /// declared).
+    pub fn frame(&self, payload: &[u8]) -> crate::bus::Frame {
+        crate::bus::Frame::new(self.id, self.extended, payload)
+            .fd(self.fd)
+            .brs(self.brs)
+    }
+
     /// Whether a frame of this size can travel as declared: classic CAN up to 8 bytes, CAN FD
     /// only at its lengths (12, 16, 20, 24, 32, 48, 64). A DBC may declare another (cantools
     /// loads it), but a controller pads it to the next FD length, and the receiver then sees a

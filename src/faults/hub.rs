@@ -730,9 +730,7 @@ impl State {
                 let m = &self.db.messages[mi];
                 let base = *self.fs[i].base.get_or_insert_with(|| {
                     // Every signal at physical 0 (as the gateway encodes), then those given.
-                    let mut fr = Frame::new(m.id, m.extended, &vec![0u8; m.size])
-                        .fd(m.fd)
-                        .brs(m.brs);
+                    let mut fr = m.frame(&vec![0u8; m.size]);
                     for (si, s) in m.signals.iter().enumerate() {
                         let v = signals.iter().find(|x| x.0 == si).map_or(0.0, |x| x.1);
                         if let Some(raw) = super::scenario::raw_fitting(s, v) {

@@ -1203,11 +1203,7 @@ impl Resolved {
                 {
                     continue;
                 }
-                let says = |name: &str| {
-                    label_keywords(name)
-                        .iter()
-                        .any(|k| words.iter().any(|w| w.starts_with(k)))
-                };
+                let says = |name: &str| label_reads_as(&words, name);
                 if says(own) {
                     continue;
                 }
@@ -1264,17 +1260,10 @@ impl Resolved {
             let (Some((from, to)), Some(ci)) = (m.e2e.covered, m.crc) else {
                 continue;
             };
-            let bytes = |i: usize| {
-                let s = &m.signals[i];
-                let b0 = (s.start_bit / 8) as usize;
-                let b1 = (s.bits.iter().map(|&(b, _)| b as usize).max().unwrap_or(b0)).max(b0);
-                (
-                    s.bits.iter().map(|&(b, _)| b as usize).min().unwrap_or(b0),
-                    b1,
-                )
-            };
             if let Some(k) = m.counter {
-                let (c0, c1) = bytes(k);
+                // The bytes its bits lie in (a 4-bit counter may straddle two).
+                let b = m.signals[k].bits.iter().map(|&(b, _)| b as usize);
+                let (c0, c1) = (b.clone().min().unwrap_or(0), b.max().unwrap_or(0));
                 if c1 < from || c0 >= to {
                     // The range that takes the counter in too.
                     let (a, b) = (from.min(c0), to.max(c1 + 1).min(m.size));
@@ -1288,13 +1277,13 @@ impl Resolved {
                     ));
                 }
             }
-            let (k0, k1) = bytes(ci);
-            if from <= k0 && k1 < to {
+            let k = crate::dbc::e2e::crc_bytes(m).unwrap_or(0..0);
+            if from <= k.start && k.end <= to {
                 w.push(format!(
                     "[bus.e2e.{}] bytes = [{from}, {to}] takes in the checksum {}'s own byte \
-                     {k0}: it is skipped, not fed as zero (a checksum never covers itself); a \
+                     {}: it is skipped, not fed as zero (a checksum never covers itself); a \
                      checksum computed over its own byte as zero is not supported",
-                    m.name, m.signals[ci].name
+                    m.name, m.signals[ci].name, k.start
                 ));
             }
         }
@@ -1336,6 +1325,14 @@ fn label_words(label: &str) -> Vec<String> {
         words.push(w);
     }
     words
+}
+
+/// Whether a label's words ([`label_words`]) name bench state or mode `name`: one of them begins
+/// with one of its keywords.
+fn label_reads_as(words: &[String], name: &str) -> bool {
+    label_keywords(name)
+        .iter()
+        .any(|k| words.iter().any(|w| w.starts_with(k)))
 }
 
 /// Words in a DBC value-table label (lower case) that name a bench state or mode, for
@@ -1391,7 +1388,7 @@ fn sig4(x: f64) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{label_keywords, label_words};
+    use super::{label_reads_as, label_words};
 
     /// Labels split into words as manuals write them, so that a keyword must begin a word
     /// (`Inactive`, `Overrun` name nothing; `FaultLatched`, `TORQUE_CTRL`, `TorqueCtrl` do).
@@ -1405,12 +1402,7 @@ mod tests {
         let names = |l: &str| {
             ["init", "disabled", "ready", "torque-control", "fault"]
                 .into_iter()
-                .filter(|n| {
-                    let w = label_words(l);
-                    label_keywords(n)
-                        .iter()
-                        .any(|k| w.iter().any(|x| x.starts_with(k)))
-                })
+                .filter(|n| label_reads_as(&label_words(l), n))
                 .collect::<Vec<_>>()
         };
         assert_eq!(names("Inactive"), Vec::<&str>::new());
